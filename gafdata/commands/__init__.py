@@ -1,0 +1,1 @@
+"""Sub-commands of the gafdata CLI (see gafdata.cli)."""

@@ -1,0 +1,70 @@
+"""``gafdata convert INPUT... --out DATASET``: any supported source into the frame-pair format.
+
+The source kind is detected from the inputs; each converter package (``converters.<kind>``) exposes
+``KIND``, ``DESCRIPTION``, ``detect(inputs) -> bool``, ``add_arguments(group)`` and
+``convert(inputs, args) -> Path``. Converters are tried in :data:`CONVERTERS` order.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+from pathlib import Path
+
+NAME = "convert"
+HELP = "convert PyBullet demos, ROS/MCAP recordings or a LeRobot dataset into a frame-pair dataset"
+
+CONVERTERS = ["converters.pybullet", "converters.ros", "converters.lerobot"]
+
+
+def _converters() -> list:
+    mods = []
+    for name in CONVERTERS:
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as e:
+            if e.name != name:
+                raise
+            continue
+        if all(hasattr(mod, attr) for attr in ("KIND", "DESCRIPTION", "detect", "add_arguments", "convert")):
+            mods.append(mod)
+    return mods
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "inputs", nargs="+", help="demo folder, recording file(s)/bag folder(s), or LeRobot dataset"
+    )
+    p.add_argument("--out", required=True, type=Path, help="output dataset folder (must not exist)")
+    p.add_argument("--dt-frames", type=int, default=None, help="default Δt in frames (default 8)")
+    p.add_argument("--images", action="store_true", help="store images losslessly (PNG) instead of AV1 video")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    p.add_argument(
+        "--source-kind",
+        choices=None,
+        default=None,
+        help="force the converter (default: detected from the inputs)",
+    )
+    for mod in _converters():
+        group = p.add_argument_group(f"{mod.KIND} options", mod.DESCRIPTION)
+        mod.add_arguments(group)
+
+
+def run(args: argparse.Namespace) -> int:
+    from gafdata.errors import ConversionError
+
+    mods = _converters()
+    if args.source_kind:
+        chosen = [m for m in mods if args.source_kind == m.KIND]
+    else:
+        chosen = [m for m in mods if m.detect(list(args.inputs))]
+    if not chosen:
+        kinds = ", ".join(m.KIND for m in mods)
+        raise ConversionError(
+            f"{' '.join(map(str, args.inputs))}: not a recognised source (supported: {kinds}); "
+            "check the path or pass --source-kind"
+        )
+    out = chosen[0].convert(list(args.inputs), args)
+    print(f"wrote {out}")
+    return 0

@@ -1,0 +1,38 @@
+"""The error family of gaf: every message is one line a user can act on.
+
+The CLI catches :class:`GafDataError` and prints ``gafdata: error: <message>`` with exit code 1 (2 for
+usage errors). Messages name the file, the topic or field, and what to do.
+"""
+
+from __future__ import annotations
+
+
+class GafDataError(Exception):
+    """Base class: bad input, a dataset that breaks the profile, a failed conversion."""
+
+    exit_code = 1
+
+
+class NotADatasetError(GafDataError):
+    """The path is not a LeRobot dataset (no ``meta/info.json``)."""
+
+
+class ProfileError(GafDataError):
+    """A LeRobot dataset that lacks or breaks the gaf profile (``meta/gaf.json``)."""
+
+
+class ConversionError(GafDataError):
+    """A converter could not turn its input into a frame-pair dataset."""
+
+
+class RecordingError(ConversionError):
+    """A recording (MCAP, bag, PyBullet log) is unreadable, truncated or lacks a mapped stream."""
+
+
+class MissingWeightsError(GafDataError):
+    """Model weights that must be present locally are absent (nothing is downloaded at run time)."""
+
+
+def one_line(message: str) -> str:
+    """Collapse a message onto one line (newlines and runs of spaces become single spaces)."""
+    return " ".join(str(message).split())

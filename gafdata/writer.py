@@ -1,0 +1,365 @@
+"""The one writer every converter uses: frames in, a published frame-pair dataset out.
+
+A :class:`FramePairWriter` writes a LeRobotDataset v3 that follows the gaf profile into a hidden
+temporary folder beside the destination and renames it into place only when every episode has been
+written and finalised. A failed or interrupted conversion therefore never leaves a half dataset at the
+destination. With ``keep_partial=True`` the temporary folder survives a failure (closed cleanly) so that
+a later run with ``resume=True`` can continue where it stopped.
+
+Example::
+
+    cams = [CameraSpec("front_left", "static", 128, 128), CameraSpec("wrist", "wrist", 128, 128)]
+    with FramePairWriter.create(out, fps=10, cameras=cams, source={"kind": "pybullet"}) as w:
+        for frame in frames:
+            w.add_frame(images=..., K=..., T_cam_from_world=..., state=..., action=..., task="push")
+        w.save_episode()
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gafdata.errors import ConversionError, GafDataError, one_line
+from gafdata.geometry import is_rigid
+from gafdata.profile import (
+    ACTION_KEY,
+    CALIBRATION_KEY,
+    DEFAULT_DT_FRAMES,
+    POSE_DIM,
+    POSE_NAMES,
+    STATE_KEY,
+    CameraSpec,
+    GafMeta,
+    calibration_names,
+    image_key,
+    mask_key,
+)
+
+log = logging.getLogger(__name__)
+
+PROGRESS_FILE = "meta/gaf_progress.json"
+
+__all__ = ["CameraSpec", "FramePairWriter", "build_features", "partial_path"]
+
+
+def partial_path(out: Path) -> Path:
+    """The hidden folder beside ``out`` where a conversion is assembled before it is published."""
+    out = Path(out)
+    return out.parent / f".{out.name}.partial"
+
+
+def build_features(
+    cameras: Sequence[CameraSpec],
+    video: bool = True,
+    masks: bool = False,
+    static_calibration: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+    extra_features: Mapping[str, dict[str, Any]] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """LeRobot ``features`` of a gaf dataset.
+
+    ``static_calibration`` maps a static camera to its ``(K (3, 3), T_cam_from_world (4, 4))``, copied
+    into ``features["observation.images.<cam>"]["info"]`` as ``gaf.K`` / ``gaf.T_cam_from_world``.
+    """
+    feats: dict[str, dict[str, Any]] = {}
+    for cam in cameras:
+        ft: dict[str, Any] = {
+            "dtype": "video" if video else "image",
+            "shape": (cam.height, cam.width, 3),
+            "names": ["height", "width", "channels"],
+        }
+        info: dict[str, Any] = {"gaf.role": cam.role}
+        if static_calibration and cam.name in static_calibration:
+            K, T = static_calibration[cam.name]
+            info["gaf.K"] = np.asarray(K, dtype=float).round(9).tolist()
+            info["gaf.T_cam_from_world"] = np.asarray(T, dtype=float).round(9).tolist()
+        ft["info"] = info
+        feats[image_key(cam.name)] = ft
+    names = [c.name for c in cameras]
+    feats[CALIBRATION_KEY] = {
+        "dtype": "float32",
+        "shape": (25 * len(cameras),),
+        "names": calibration_names(names),
+    }
+    feats[STATE_KEY] = {"dtype": "float32", "shape": (POSE_DIM,), "names": list(POSE_NAMES)}
+    feats[ACTION_KEY] = {"dtype": "float32", "shape": (POSE_DIM,), "names": list(POSE_NAMES)}
+    if masks:
+        for cam in cameras:
+            feats[mask_key(cam.name)] = {
+                "dtype": "image",
+                "shape": (cam.height, cam.width, 3),
+                "names": ["height", "width", "channels"],
+            }
+    for key, ft in (extra_features or {}).items():
+        if key in feats:
+            raise GafDataError(f"extra feature {key!r} collides with a gaf profile feature")
+        feats[key] = dict(ft)
+    return feats
+
+
+class FramePairWriter:
+    """Write episodes of synchronised multi-camera frames into a gaf dataset (see module docstring)."""
+
+    def __init__(
+        self,
+        out: Path,
+        meta: GafMeta,
+        dataset: Any,
+        keep_partial: bool,
+        completed: list[str],
+        overwrite: bool = False,
+    ):
+        self.out = Path(out)
+        self.meta = meta
+        self.partial = partial_path(self.out)
+        self._ds = dataset
+        self._keep_partial = keep_partial
+        self._overwrite = overwrite
+        self._cams = meta.cameras
+        self._frames_in_episode = 0
+        self._closed = False
+        self.completed_sources: list[str] = list(completed)
+        self.episodes_written = 0
+        self.frames_written = 0
+
+    # ── construction ────────────────────────────────────────────────────
+    @classmethod
+    def create(
+        cls,
+        out: str | Path,
+        fps: int,
+        cameras: Sequence[CameraSpec],
+        source: Mapping[str, Any] | None = None,
+        dt_frames: int = DEFAULT_DT_FRAMES,
+        video: bool = True,
+        masks: bool = False,
+        robot_type: str | None = None,
+        world_frame: str = "world",
+        ee_frame: str = "ee",
+        static_calibration: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+        extra_features: Mapping[str, dict[str, Any]] | None = None,
+        overwrite: bool = False,
+        resume: bool = False,
+        keep_partial: bool = False,
+        repo_id: str | None = None,
+    ) -> FramePairWriter:
+        """Start a conversion into ``out`` (which must not exist unless ``overwrite``).
+
+        ``resume=True`` reopens the partial folder a previous run left with ``keep_partial=True``;
+        :attr:`completed_sources` then lists the ``source_id`` of every episode it already holds.
+        """
+        out = Path(out)
+        if int(fps) != fps or fps <= 0:
+            raise GafDataError(f"fps {fps!r}: must be a positive whole number (resample the recording first)")
+        if dt_frames < 1:
+            raise GafDataError(f"dt_frames {dt_frames}: must be at least 1")
+        names = [c.name for c in cameras]
+        if not cameras or len(set(names)) != len(names):
+            raise GafDataError(f"cameras {names}: need at least one camera and unique names")
+        if out.exists() and not overwrite:
+            raise GafDataError(f"{out}: already exists; choose another --out or pass --overwrite")
+        meta = GafMeta(
+            cameras=list(cameras),
+            dt_frames=int(dt_frames),
+            world_frame=world_frame,
+            ee_frame=ee_frame,
+            source=dict(source or {}),
+            has_masks=bool(masks),
+        )
+        partial = partial_path(out)
+        repo = repo_id or f"gaf/{out.name}"
+        # Imported here: LeRobot (and torch behind it) is heavy and not needed to build features.
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        completed: list[str] = []
+        if resume and partial.is_dir() and (partial / "meta" / "info.json").is_file():
+            progress = (
+                json.loads((partial / PROGRESS_FILE).read_text())
+                if (partial / PROGRESS_FILE).is_file()
+                else {}
+            )
+            old = progress.get("gaf_meta")
+            if old is not None and GafMeta.from_json(old).to_json() != meta.to_json():
+                raise GafDataError(
+                    f"{partial}: the interrupted conversion used other settings (cameras, dt_frames, "
+                    "source); rerun without --resume to start over"
+                )
+            completed = list(progress.get("completed_sources", []))
+            ds = LeRobotDataset.resume(repo, root=partial)
+            log.info("resuming %s: %d episodes already converted", partial, len(completed))
+        else:
+            if partial.exists():
+                shutil.rmtree(partial)
+            features = build_features(cameras, video, masks, static_calibration, extra_features)
+            ds = LeRobotDataset.create(
+                repo_id=repo,
+                fps=int(fps),
+                features=features,
+                root=partial,
+                robot_type=robot_type,
+                use_videos=video,
+            )
+        writer = cls(
+            out, meta, ds, keep_partial=keep_partial or resume, completed=completed, overwrite=overwrite
+        )
+        writer._write_progress()
+        return writer
+
+    # ── writing ─────────────────────────────────────────────────────────
+    def add_frame(
+        self,
+        images: Mapping[str, np.ndarray],
+        K: Mapping[str, np.ndarray],
+        T_cam_from_world: Mapping[str, np.ndarray],
+        state: np.ndarray,
+        action: np.ndarray,
+        task: str,
+        masks: Mapping[str, np.ndarray] | None = None,
+        extra: Mapping[str, Any] | None = None,
+    ) -> None:
+        """Append one synchronised frame to the current episode.
+
+        images: per camera ``uint8 (H, W, 3)`` RGB; K: per camera ``(3, 3)`` pixels;
+        T_cam_from_world: per camera ``(4, 4)`` OpenCV; state, action: ``(8,)`` as in the profile;
+        masks: per camera ``bool/uint8 (H, W)`` gripper pixels (required when the dataset has masks).
+        """
+        frame: dict[str, Any] = {"task": task}
+        calib = np.empty((len(self._cams), 25), dtype=np.float32)
+        for i, cam in enumerate(self._cams):
+            name = cam.name
+            if name not in images or name not in K or name not in T_cam_from_world:
+                raise ConversionError(
+                    f"frame {self._frames_in_episode}: camera {name!r} lacks an image, K or T"
+                )
+            img = np.asarray(images[name])
+            if img.dtype != np.uint8 or img.shape != (cam.height, cam.width, 3):
+                raise ConversionError(
+                    f"camera {name!r}: image is {img.dtype} {img.shape}, expected uint8 "
+                    f"{(cam.height, cam.width, 3)}"
+                )
+            k = np.asarray(K[name], dtype=np.float64)
+            t = np.asarray(T_cam_from_world[name], dtype=np.float64)
+            if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
+                raise ConversionError(f"camera {name!r}: K must be a finite 3x3 with positive focal lengths")
+            if not is_rigid(t, atol=1e-3):
+                raise ConversionError(f"camera {name!r}: T_cam_from_world is not a rigid 4x4 transform")
+            frame[image_key(name)] = img
+            calib[i, :9] = k.reshape(9)
+            calib[i, 9:] = t.reshape(16)
+        frame[CALIBRATION_KEY] = calib.reshape(-1)
+        for key, value in ((STATE_KEY, state), (ACTION_KEY, action)):
+            v = np.asarray(value, dtype=np.float32).reshape(-1)
+            if v.shape != (POSE_DIM,) or not np.all(np.isfinite(v)):
+                raise ConversionError(f"{key}: expected 8 finite values (x y z qx qy qz qw gripper), got {v}")
+            q = v[3:7]
+            n = float(np.linalg.norm(q))
+            if abs(n - 1.0) > 1e-3:
+                raise ConversionError(f"{key}: quaternion {q.tolist()} is not unit (norm {n:.4f})")
+            v[3:7] = q / n
+            frame[key] = v
+        if self.meta.has_masks:
+            if masks is None:
+                raise ConversionError("this dataset stores gripper masks: pass masks= for every frame")
+            for cam in self._cams:
+                m = np.asarray(masks[cam.name])
+                if m.shape != (cam.height, cam.width):
+                    raise ConversionError(
+                        f"camera {cam.name!r}: mask is {m.shape}, expected {(cam.height, cam.width)}"
+                    )
+                # LeRobot's image pipeline is RGB-only: the mask is stored as 0/255 in all 3 channels.
+                frame[mask_key(cam.name)] = np.repeat(
+                    (m.astype(bool).astype(np.uint8) * 255)[..., None], 3, -1
+                )
+        for key, value in (extra or {}).items():
+            frame[key] = value
+        self._ds.add_frame(frame)
+        self._frames_in_episode += 1
+
+    def save_episode(self, source_id: str | None = None) -> None:
+        """Close the current episode (encode its videos, write its rows).
+
+        ``source_id`` names what the episode came from (an input file); it is recorded so that a
+        resumed conversion can skip it.
+        """
+        if self._frames_in_episode == 0:
+            raise ConversionError("save_episode: the episode has no frames")
+        self._ds.save_episode()
+        self.episodes_written += 1
+        self.frames_written += self._frames_in_episode
+        self._frames_in_episode = 0
+        if source_id is not None:
+            self.completed_sources.append(source_id)
+        self._write_progress()
+
+    def discard_episode(self) -> None:
+        """Drop the frames added since the last :meth:`save_episode`."""
+        if self._frames_in_episode:
+            self._ds.clear_episode_buffer()
+        self._frames_in_episode = 0
+
+    # ── publishing ──────────────────────────────────────────────────────
+    def close(self) -> Path:
+        """Finalise the dataset and publish it atomically at :attr:`out`; returns that path."""
+        if self._closed:
+            return self.out
+        if self._frames_in_episode:
+            raise ConversionError("close: an episode has frames but was never saved (call save_episode)")
+        total = self._ds.meta.total_episodes
+        if total == 0:
+            self.abort()
+            raise ConversionError(f"{self.out}: nothing to write, no episode was converted")
+        self._ds.finalize()
+        self.meta.write(self.partial)
+        (self.partial / PROGRESS_FILE).unlink(missing_ok=True)
+        if self.out.exists():
+            if not self._overwrite:
+                raise GafDataError(f"{self.out}: appeared during the conversion; not overwriting it")
+            trash = self.out.parent / f".{self.out.name}.old-{os.getpid()}"
+            os.replace(self.out, trash)
+            os.replace(self.partial, self.out)
+            shutil.rmtree(trash, ignore_errors=True)
+        else:
+            os.replace(self.partial, self.out)
+        self._closed = True
+        return self.out
+
+    def abort(self) -> None:
+        """Give up: remove the temporary folder, or close it cleanly for ``--resume`` when kept."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.discard_episode()
+            self._ds.finalize()
+        except Exception as e:  # finalising a broken writer must not hide the original error
+            log.debug("finalize during abort failed: %s", one_line(str(e)))
+        if self._keep_partial and self._ds.meta.total_episodes > 0:
+            self._write_progress()
+            log.warning("partial conversion kept at %s; rerun with --resume to continue", self.partial)
+        else:
+            shutil.rmtree(self.partial, ignore_errors=True)
+
+    def _write_progress(self) -> None:
+        path = self.partial / PROGRESS_FILE
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(
+            json.dumps(
+                {"gaf_meta": self.meta.to_json(), "completed_sources": self.completed_sources}, indent=1
+            )
+        )
+
+    def __enter__(self) -> FramePairWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()

@@ -1,0 +1,52 @@
+"""Test helpers shared by the gaf tests (import as `from gaf_testing import ...`).
+
+Not a package: `tests` is taken in site-packages by draccus, so helpers live in this flat module.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+
+
+def tiny_frames(episode: int, length: int, width: int = 32, height: int = 24):
+    """Deterministic synthetic frames: per-frame images, calibration and poses with known values."""
+    from gafdata.geometry import intrinsics, make_transform, quat_to_matrix
+
+    rng = np.random.default_rng(1000 + episode)
+    for f in range(length):
+        images, K, T, masks = {}, {}, {}, {}
+        for c, cam in enumerate(("left", "wrist")):
+            img = rng.integers(0, 255, (height, width, 3), dtype=np.uint8)
+            images[cam] = img
+            K[cam] = intrinsics(40.0 + c, 41.0 + c, width / 2 - 0.5, height / 2 - 0.5)
+            R = quat_to_matrix(np.array([0.0, 0.0, np.sin(0.01 * f), np.cos(0.01 * f)]))
+            T[cam] = make_transform(R, [0.1 * c, 0.0, 1.0 + 0.01 * f + episode])
+            m = np.zeros((height, width), bool)
+            m[f % height, :] = True
+            masks[cam] = m
+        angle = 0.02 * f
+        state = np.array([0.3 + 0.01 * f, 0.0, 0.2 + episode, 0.0, 0.0, np.sin(angle), np.cos(angle), 0.5])
+        action = state.copy()
+        action[0] += 0.01
+        yield dict(images=images, K=K, T_cam_from_world=T, state=state, action=action, masks=masks)
+
+
+def write_tiny(out: Path, lengths=(12, 5, 10), video: bool = False, masks: bool = True) -> Path:
+    from gafdata.writer import CameraSpec, FramePairWriter
+
+    cams = [CameraSpec("left", "static", 32, 24), CameraSpec("wrist", "wrist", 32, 24)]
+    with FramePairWriter.create(
+        out, fps=10, cameras=cams, source={"kind": "test"}, video=video, masks=masks
+    ) as w:
+        for ep, n in enumerate(lengths):
+            for fr in tiny_frames(ep, n):
+                w.add_frame(
+                    task="test task", **(fr if masks else {k: v for k, v in fr.items() if k != "masks"})
+                )
+            w.save_episode()
+    return out
