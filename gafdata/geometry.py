@@ -194,13 +194,21 @@ def intrinsics(fx: float, fy: float, cx: float, cy: float, skew: float = 0.0) ->
     return np.array([[fx, skew, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
-def K_from_opengl_projection(P_gl: ArrayLike, width: int, height: int) -> Array:
+#: Pixel shift (du, dv) of PyBullet's TinyRenderer (``ER_TINY_RENDERER``) against OpenGL: it samples
+#: each pixel at its corner, so a point drawn by it lands 0.5 px right of and 0.5 px above where the
+#: OpenGL convention puts it (measured in tests/test_pybullet_cameras.py).
+TINY_RENDERER_PIXEL_SHIFT = (0.5, -0.5)
+
+
+def K_from_opengl_projection(P_gl: ArrayLike, width: int, height: int, renderer: str = "opengl") -> Array:
     """Pixel intrinsics from a 4x4 OpenGL projection matrix (column-vector form, as a 4x4 array).
 
     PyBullet returns ``computeProjectionMatrixFOV`` as 16 floats in column-major order:
     ``np.asarray(P).reshape(4, 4).T`` gives the matrix expected here. The returned ``K`` places pixel
     centres at integer coordinates with row 0 at the top of the image (OpenCV), matching images from
-    ``getCameraImage``.
+    ``getCameraImage``. ``renderer="opengl"`` (``ER_BULLET_HARDWARE_OPENGL``) samples pixel centres;
+    ``renderer="tiny"`` (``ER_TINY_RENDERER``, the headless default) is shifted by
+    :data:`TINY_RENDERER_PIXEL_SHIFT`, which this adds to the principal point.
     """
     P = np.asarray(P_gl, dtype=np.float64)
     fx = P[0, 0] * width / 2.0
@@ -208,6 +216,11 @@ def K_from_opengl_projection(P_gl: ArrayLike, width: int, height: int) -> Array:
     # NDC x = P00 * x/(-z) + P02 (z negative in front), pixel u = (x_ndc + 1) * W/2 - 0.5.
     cx = (1.0 - P[0, 2]) * width / 2.0 - 0.5
     cy = (1.0 + P[1, 2]) * height / 2.0 - 0.5
+    if renderer == "tiny":
+        cx += TINY_RENDERER_PIXEL_SHIFT[0]
+        cy += TINY_RENDERER_PIXEL_SHIFT[1]
+    elif renderer != "opengl":
+        raise ValueError(f"renderer {renderer!r}: use 'opengl' or 'tiny'")
     return intrinsics(fx, fy, cx, cy, skew=-P[0, 1] * width / 2.0)
 
 
@@ -225,10 +238,19 @@ def opengl_view_from_T_cam_from_world(T_cam_from_world: ArrayLike) -> Array:
     return T_CV_FROM_GL @ np.asarray(T_cam_from_world, dtype=np.float64)
 
 
-def opengl_projection_from_K(K: ArrayLike, width: int, height: int, near: float, far: float) -> Array:
-    """A 4x4 OpenGL projection matrix that renders with pixel intrinsics ``K`` (no skew)."""
+def opengl_projection_from_K(K: ArrayLike, width: int, height: int, near: float, far: float,
+                             renderer: str = "opengl") -> Array:
+    """A 4x4 OpenGL projection matrix that renders with pixel intrinsics ``K`` (no skew).
+
+    ``renderer`` as in :func:`K_from_opengl_projection` (the inverse of it).
+    """
     K = np.asarray(K, dtype=np.float64)
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if renderer == "tiny":
+        cx -= TINY_RENDERER_PIXEL_SHIFT[0]
+        cy -= TINY_RENDERER_PIXEL_SHIFT[1]
+    elif renderer != "opengl":
+        raise ValueError(f"renderer {renderer!r}: use 'opengl' or 'tiny'")
     P = np.zeros((4, 4))
     P[0, 0] = 2 * fx / width
     P[1, 1] = 2 * fy / height

@@ -13,23 +13,9 @@ import numpy as np
 import torch
 
 from gafdata.errors import GafDataError
-from gafdata.reader import Episode, GafDataset
+from gafdata.reader import GafDataset, pair_index
 
-
-def pair_index(episodes: Sequence[Episode], dt_frames: int, action_chunk: int | None = None) -> np.ndarray:
-    """Global row index of frame t for every valid pair, ``int64 (P,)``, in episode order.
-
-    Frame t is a pair's start when ``t + dt_frames`` and ``t + action_chunk - 1`` both lie in the
-    same episode. ``action_chunk`` defaults to ``dt_frames``.
-    """
-    if dt_frames < 1:
-        raise GafDataError(f"dt_frames {dt_frames}: must be at least 1")
-    chunk = dt_frames if action_chunk is None else action_chunk
-    if chunk < 1:
-        raise GafDataError(f"action_chunk {chunk}: must be at least 1")
-    reach = max(dt_frames, chunk - 1)
-    starts = [np.arange(ep.start, ep.stop - reach, dtype=np.int64) for ep in episodes if ep.length > reach]
-    return np.concatenate(starts) if starts else np.zeros(0, dtype=np.int64)
+__all__ = ["FramePairs", "pair_index"]
 
 
 class FramePairs(torch.utils.data.Dataset):

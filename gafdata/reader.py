@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -325,3 +326,19 @@ def _pyav_decoder(path: Path):
             return np.stack([got[t] for t in ts])
 
     return pyav_frames
+
+
+def pair_index(episodes: Sequence[Episode], dt_frames: int, action_chunk: int | None = None) -> np.ndarray:
+    """Global row index of frame t for every valid pair, ``int64 (P,)``, in episode order.
+
+    Frame t is a pair's start when ``t + dt_frames`` and ``t + action_chunk - 1`` both lie in the
+    same episode. ``action_chunk`` defaults to ``dt_frames``.
+    """
+    if dt_frames < 1:
+        raise GafDataError(f"dt_frames {dt_frames}: must be at least 1")
+    chunk = dt_frames if action_chunk is None else action_chunk
+    if chunk < 1:
+        raise GafDataError(f"action_chunk {chunk}: must be at least 1")
+    reach = max(dt_frames, chunk - 1)
+    starts = [np.arange(ep.start, ep.stop - reach, dtype=np.int64) for ep in episodes if ep.length > reach]
+    return np.concatenate(starts) if starts else np.zeros(0, dtype=np.int64)

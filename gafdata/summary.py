@@ -6,8 +6,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from gafdata.pairs import pair_index
-from gafdata.reader import GafDataset
+from gafdata.reader import GafDataset, pair_index
 
 
 def dataset_summary(root: str | Path | GafDataset, dt_frames: int | None = None) -> dict[str, Any]:

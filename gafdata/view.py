@@ -12,8 +12,7 @@ import numpy as np
 
 from gafdata.errors import GafDataError
 from gafdata.geometry import project_points
-from gafdata.pairs import pair_index
-from gafdata.reader import GafDataset
+from gafdata.reader import GafDataset, pair_index
 
 SCALE = 2
 LABEL_H = 18

@@ -1,0 +1,523 @@
+"""``gafdata convert DIR``: replay PyBullet demos headless, render every camera, write frame pairs.
+
+The generic-robot state log (``p.STATE_LOGGING_GENERIC_ROBOT``) is read here without PyBullet's help.
+Its layout, as PyBullet writes it:
+
+- line 1: the column names, comma-separated, ending in ``\\n``:
+  ``stepCount,timeStamp,objectId,posX,posY,posZ,oriX,oriY,oriZ,oriW,velX,velY,velZ,omegaX,omegaY,omegaZ,
+  qNum,q0..q{D-1},u0..u{D-1}`` (D = ``maxLogDof``, 12 by default);
+- line 2: a Python ``struct`` format of one record, one character per column (``I`` uint32, ``i`` int32,
+  ``f`` float32), ending in ``\\n``;
+- then records, each the two marker bytes ``0xAA 0xBB`` followed by the packed columns (little-endian,
+  no padding): one record per logged body per physics step. The record with ``timeStamp`` t holds the
+  state *after* that step, i.e. at time t + 1/physics_hz; the state before the first logged step is
+  the initial state the manifest gives (base poses and ``joint_positions``), which is frame 0.
+  ``pos``/``ori`` are the base pose (m, quaternion x, y, z, w), ``q0 ..`` the positions of the body's
+  one-degree-of-freedom joints in joint order (``qNum`` of them are valid), ``u0 ..`` the motor torques.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gafdata.errors import ConversionError, RecordingError
+
+MANIFEST_NAME = "scene.json"
+MANIFEST_FORMAT = "gaf-pybullet-demo"
+LOG_MARKER = b"\xaa\xbb"
+REQUIRED_COLUMNS = (
+    "stepCount",
+    "timeStamp",
+    "objectId",
+    "posX",
+    "posY",
+    "posZ",
+    "oriX",
+    "oriY",
+    "oriZ",
+    "oriW",
+    "qNum",
+)
+
+
+# ── the state log ────────────────────────────────────────────────────────
+
+
+@dataclass
+class GenericRobotLog:
+    """A parsed generic-robot log: ``columns`` and one structured ``records`` array (one row per record)."""
+
+    path: Path
+    columns: list[str]
+    records: np.ndarray
+    max_dof: int
+
+    def body(self, object_id: int) -> dict[str, np.ndarray]:
+        """The rows of one body sorted by step: ``step (S,)``, ``time (S,)`` s, ``pos (S, 3)`` m,
+        ``orn (S, 4)`` xyzw, ``q (S, D)``, ``q_num (S,)``."""
+        r = self.records[self.records["objectId"] == object_id]
+        if len(r) == 0:
+            ids = sorted(set(self.records["objectId"].tolist()))
+            raise RecordingError(
+                f"{self.path}: no records of objectId {object_id} (the log has {ids}); "
+                "fix log_object_id in the manifest"
+            )
+        r = r[np.argsort(r["stepCount"], kind="stable")]
+        return {
+            "step": r["stepCount"].astype(np.int64),
+            "time": r["timeStamp"].astype(np.float64),
+            "pos": np.stack([r[k] for k in ("posX", "posY", "posZ")], -1).astype(np.float64),
+            "orn": np.stack([r[k] for k in ("oriX", "oriY", "oriZ", "oriW")], -1).astype(np.float64),
+            "q": np.stack([r[f"q{i}"] for i in range(self.max_dof)], -1).astype(np.float64)
+            if self.max_dof
+            else np.zeros((len(r), 0)),
+            "q_num": r["qNum"].astype(np.int64),
+        }
+
+
+def read_generic_robot_log(path: str | Path) -> GenericRobotLog:
+    """Parse a ``STATE_LOGGING_GENERIC_ROBOT`` file (layout in the module docstring).
+
+    Raises :class:`RecordingError` naming the file and the byte offset / record of any damage.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise RecordingError(f"{path}: cannot read the state log ({e.strerror})") from e
+    nl1 = data.find(b"\n")
+    nl2 = data.find(b"\n", nl1 + 1) if nl1 >= 0 else -1
+    if nl1 < 0 or nl2 < 0:
+        raise RecordingError(
+            f"{path}: truncated at byte {len(data)}: the two header lines are incomplete; "
+            "re-record the episode"
+        )
+    try:
+        columns = data[:nl1].decode("ascii").strip().split(",")
+        fmt = data[nl1 + 1 : nl2].decode("ascii").strip()
+    except UnicodeDecodeError as e:
+        raise RecordingError(f"{path}: not a PyBullet generic-robot log (header is not text)") from e
+    missing = [c for c in REQUIRED_COLUMNS if c not in columns]
+    if missing or len(fmt) != len(columns) or any(ch not in "Iif" for ch in fmt):
+        raise RecordingError(
+            f"{path}: not a PyBullet generic-robot log (header lacks {missing or 'a valid format'}); "
+            "record with p.startStateLogging(p.STATE_LOGGING_GENERIC_ROBOT, ...)"
+        )
+    rec_size = struct.calcsize("<" + fmt)
+    stride = len(LOG_MARKER) + rec_size
+    start = nl2 + 1
+    body = memoryview(data)[start:]
+    n_full, rest = divmod(len(body), stride)
+    dtype = np.dtype(
+        [("_marker", "<u2")]
+        + [(c, {"I": "<u4", "i": "<i4", "f": "<f4"}[ch]) for c, ch in zip(columns, fmt, strict=True)]
+    )
+    recs = np.frombuffer(body[: n_full * stride], dtype=dtype)
+    marker = np.frombuffer(LOG_MARKER, dtype="<u2")[0]
+    bad = np.flatnonzero(recs["_marker"] != marker)
+    if len(bad):
+        i = int(bad[0])
+        raise RecordingError(
+            f"{path}: corrupt at byte {start + i * stride} (record {i}): the 0xAABB record "
+            "marker is missing; re-record the episode"
+        )
+    if rest:
+        raise RecordingError(
+            f"{path}: truncated at byte {len(data)}: record {n_full} has {rest} of {stride} bytes; "
+            "the recording was cut short (re-record it, or cut the file to the last whole record)"
+        )
+    if n_full == 0:
+        raise RecordingError(f"{path}: the state log has no records; re-record the episode")
+    max_dof = sum(1 for c in columns if c.startswith("q") and c[1:].isdigit())
+    return GenericRobotLog(path, columns, recs, max_dof)
+
+
+# ── manifests ────────────────────────────────────────────────────────────
+
+
+def find_manifests(inputs: list[str]) -> list[Path]:
+    """The ``scene.json`` of every episode under the inputs (an episode folder or a folder of them)."""
+    found: list[Path] = []
+    for inp in inputs:
+        d = Path(inp)
+        if (d / MANIFEST_NAME).is_file():
+            found.append(d / MANIFEST_NAME)
+        elif d.is_dir():
+            found += sorted(d.glob(f"*/{MANIFEST_NAME}"))
+    return found
+
+
+def is_demo_folder(path: str | Path) -> bool:
+    """Cheap check: the folder (or one of its sub-folders) holds a manifest of our format."""
+    ms = find_manifests([str(path)])
+    if not ms:
+        return False
+    try:
+        return json.loads(ms[0].read_text()).get("format") == MANIFEST_FORMAT
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return False
+
+
+def load_manifest(path: Path) -> dict[str, Any]:
+    """Read and check a scene manifest; errors name the file and the field."""
+    try:
+        m = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise ConversionError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from e
+    if not isinstance(m, dict) or m.get("format") != MANIFEST_FORMAT:
+        raise ConversionError(f"{path}: field 'format' must be {MANIFEST_FORMAT!r} (see docs/pybullet.md)")
+    for key, kind in (("fps", (int, float)), ("bodies", list), ("robot", dict), ("log", dict)):
+        if not isinstance(m.get(key), kind):
+            raise ConversionError(f"{path}: field {key!r} is missing or not a {kind}; see docs/pybullet.md")
+    for i, b in enumerate(m["bodies"]):
+        for key in ("name", "urdf", "log_object_id"):
+            if key not in b:
+                raise ConversionError(f"{path}: bodies[{i}] lacks field {key!r}; see docs/pybullet.md")
+    names = [b["name"] for b in m["bodies"]]
+    if m["robot"].get("body") not in names:
+        raise ConversionError(
+            f"{path}: robot.body {m['robot'].get('body')!r} is not one of the bodies {names}"
+        )
+    if "file" not in m["log"]:
+        raise ConversionError(f"{path}: field 'log.file' is missing; name the state log file")
+    return m
+
+
+# ── replay ───────────────────────────────────────────────────────────────
+
+
+class ReplayRobot:
+    """The robot of a replayed scene, as the manifest's ``robot`` block describes it."""
+
+    def __init__(self, bc, body: int, cfg: dict[str, Any], where: str):
+        from converters.pybullet.scene import joint_index, link_index
+
+        self.bc, self.body = bc, body
+        links, joints = link_index(bc, body), joint_index(bc, body)
+        ee = cfg.get("ee_link", "panda_grasptarget")
+        if ee not in links:
+            raise ConversionError(
+                f"{where}: robot.ee_link {ee!r} is not a link of the robot (has {sorted(links)})"
+            )
+        self.ee_link = links[ee]
+        self.finger_joints = []
+        for j in cfg.get("finger_joints", []):
+            if j not in joints:
+                raise ConversionError(f"{where}: robot.finger_joints names {j!r}, not a joint of the robot")
+            self.finger_joints.append(joints[j])
+        self.finger_max = float(cfg.get("finger_max", 0.04))
+        glinks = cfg.get("gripper_links", ["panda_hand", "panda_leftfinger", "panda_rightfinger"])
+        bad = [g for g in glinks if g not in links]
+        if bad:
+            raise ConversionError(f"{where}: robot.gripper_links {bad} are not links of the robot")
+        self.gripper_links = tuple(links[g] for g in glinks)
+
+    def T_world_from_link(self, link: int) -> np.ndarray:
+        from gafdata.geometry import pose_to_matrix
+
+        st = self.bc.getLinkState(self.body, link, computeForwardKinematics=True)
+        return pose_to_matrix(st[4], st[5])
+
+    def state(self) -> np.ndarray:
+        st = self.bc.getLinkState(self.body, self.ee_link, computeForwardKinematics=True)
+        q = np.asarray(st[5], dtype=np.float64)
+        if q[3] < 0:
+            q = -q
+        if self.finger_joints:
+            w = sum(self.bc.getJointState(self.body, j)[0] for j in self.finger_joints)
+            g = float(np.clip(w / (len(self.finger_joints) * self.finger_max), 0.0, 1.0))
+        else:
+            g = 0.0
+        return np.concatenate([st[4], q, [g]])
+
+
+def frame_rows(
+    times: np.ndarray, fps: float, physics_hz: float, num_frames: int | None, where: str
+) -> np.ndarray:
+    """Log row per frame ``(F,)``; -1 for frame 0, which is the manifest's initial state.
+
+    Frame k is the state at ``t0 + k / fps`` where ``t0`` is the first record's ``timeStamp``; a record
+    holds the state at ``timeStamp + 1 / physics_hz`` (after its step). The nearest record within half
+    a frame is used.
+    """
+    t0 = times[0]
+    t_state = times + 1.0 / physics_hz
+    n_avail = int(np.floor((t_state[-1] - t0) * fps + 0.5)) + 1
+    if num_frames is not None:
+        if n_avail < num_frames:
+            raise RecordingError(
+                f"{where}: the log covers {n_avail} frames but the manifest says num_frames "
+                f"{num_frames}; the log was cut short, re-record the episode"
+            )
+        n_avail = num_frames
+    t = t0 + np.arange(1, n_avail) / fps
+    idx = np.clip(np.searchsorted(t_state, t), 1, len(t_state) - 1)
+    idx = np.where(np.abs(t_state[idx - 1] - t) <= np.abs(t_state[idx] - t), idx - 1, idx)
+    gap = np.abs(t_state[idx] - t) > 0.5 / fps + 1e-6
+    if np.any(gap):
+        k = int(np.argmax(gap))
+        raise RecordingError(
+            f"{where}: no log record within half a frame of t = {t[k]:.3f} s (frame {k + 1}); "
+            "the log has a gap"
+        )
+    return np.concatenate([[-1], idx]).astype(np.int64)
+
+
+def check_episode(manifest_path: Path, m: dict[str, Any]) -> None:
+    """Fail early (before any rendering) on a missing URDF or a damaged or short state log."""
+    from converters.pybullet.scene import resolve_urdf
+
+    for b in m["bodies"]:
+        resolve_urdf(b["urdf"], manifest_path.parent, f"{manifest_path}: body {b['name']!r}")
+    log_path = manifest_path.parent / m["log"]["file"]
+    if not log_path.is_file():
+        raise ConversionError(f"{manifest_path}: log.file {m['log']['file']!r} not found beside the manifest")
+    log = read_generic_robot_log(log_path)
+    robot = next(b for b in m["bodies"] if b["name"] == m["robot"]["body"])
+    rows = log.body(int(robot["log_object_id"]))
+    frame_rows(
+        rows["time"], float(m["fps"]), float(m.get("physics_hz", 240)), m.get("num_frames"), str(log_path)
+    )
+
+
+def replay_episode(
+    manifest_path: str | Path, cameras: list[str] | None = None, size: tuple[int, int] | None = None
+) -> dict[str, Any]:
+    """Replay one episode and render its cameras.
+
+    Returns ``images (F, C, H, W, 3) uint8``, ``masks (F, C, H, W) bool``, ``K (F, C, 3, 3)``,
+    ``T_cam_from_world (F, C, 4, 4)``, ``state (F, 8)``, ``action (F, 8)``, ``cameras`` (configs as
+    JSON), ``task`` (the instruction) and ``source_id``.
+    """
+    from converters.pybullet.cameras import CameraConfig, default_rig, render
+    from converters.pybullet.scene import BodySpec, connect, disconnect, link_index, load_body, movable_joints
+
+    mpath = Path(manifest_path)
+    m = load_manifest(mpath)
+    base_dir = mpath.parent
+    where = str(mpath)
+    log = read_generic_robot_log(base_dir / m["log"]["file"])
+    cams = [CameraConfig.from_json(c) for c in m["cameras"]] if m.get("cameras") else default_rig()
+    if cameras:
+        unknown = [c for c in cameras if c not in {x.name for x in cams}]
+        if unknown:
+            raise ConversionError(
+                f"{where}: cameras {unknown} are not in the manifest's rig {[c.name for c in cams]}"
+            )
+        cams = [c for c in cams if c.name in cameras]
+    if size is not None:
+        for c in cams:
+            c.width, c.height = size
+    fps = float(m["fps"])
+    bc = connect()
+    try:
+        uids: dict[str, int] = {}
+        rows: dict[str, dict[str, np.ndarray]] = {}
+        for b in m["bodies"]:
+            spec = BodySpec(
+                b["name"],
+                b["urdf"],
+                tuple(b.get("base_position", (0, 0, 0))),
+                tuple(b.get("base_orientation", (0, 0, 0, 1))),
+                bool(b.get("fixed_base", True)),
+                float(b.get("global_scaling", 1.0)),
+                dict(b.get("joint_positions", {})),
+            )
+            uids[b["name"]] = load_body(bc, spec, base_dir, where)
+            rows[b["name"]] = log.body(int(b["log_object_id"]))
+        robot = ReplayRobot(bc, uids[m["robot"]["body"]], m["robot"], where)
+        for c in cams:
+            if c.attach_link is not None and c.attach_link not in link_index(bc, robot.body):
+                raise ConversionError(
+                    f"{where}: camera {c.name!r} rides on {c.attach_link!r}, not a link of the robot"
+                )
+        ref = rows[m["robot"]["body"]]
+        hz = float(m.get("physics_hz", 240))
+        sel = frame_rows(ref["time"], fps, hz, m.get("num_frames"), str(log.path))
+        t_frames = np.where(sel < 0, -np.inf, ref["time"][np.maximum(sel, 0)])
+        movable = {n: movable_joints(bc, u) for n, u in uids.items()}
+        initial = {
+            n: (bc.getBasePositionAndOrientation(u), [bc.getJointState(u, j)[0] for j in movable[n]])
+            for n, u in uids.items()
+        }
+        F, C = len(sel), len(cams)
+        H, W = cams[0].height, cams[0].width
+        out = {
+            "images": np.zeros((F, C, H, W, 3), np.uint8),
+            "masks": np.zeros((F, C, H, W), bool),
+            "K": np.zeros((F, C, 3, 3)),
+            "T_cam_from_world": np.zeros((F, C, 4, 4)),
+            "state": np.zeros((F, 8)),
+        }
+        for f, t in enumerate(t_frames):
+            for name, uid in uids.items():
+                js = movable[name]
+                if not np.isfinite(t):  # frame 0: the initial state of the manifest
+                    (pos, orn), qs = initial[name]
+                else:
+                    r = rows[name]
+                    i = min(int(np.searchsorted(r["time"], t - 1e-9)), len(r["time"]) - 1)
+                    pos, orn = r["pos"][i].tolist(), r["orn"][i].tolist()
+                    if len(js) > log.max_dof:
+                        raise RecordingError(
+                            f"{log.path}: body {name!r} has {len(js)} joints but the log keeps "
+                            f"{log.max_dof}; record with maxLogDof >= {len(js)}"
+                        )
+                    qs = [float(v) for v in r["q"][i, : len(js)]]
+                bc.resetBasePositionAndOrientation(uid, pos, orn)
+                for j, q in zip(js, qs, strict=True):
+                    bc.resetJointState(uid, j, q)
+            out["state"][f] = robot.state()
+            rendered = render(bc, cams, robot)
+            for c_i, cam in enumerate(cams):
+                e = rendered[cam.name]
+                out["images"][f, c_i] = e["image"]
+                out["masks"][f, c_i] = e["mask"]
+                out["K"][f, c_i] = e["K"]
+                out["T_cam_from_world"][f, c_i] = e["T_cam_from_world"]
+    finally:
+        disconnect(bc)
+    cmds = np.asarray(m.get("commands") or [], dtype=np.float64).reshape(-1, 8) if m.get("commands") else None
+    if cmds is not None and len(cmds) >= F:
+        action = cmds[:F].copy()
+    else:  # demos without commands: the next frame's EE pose is the target
+        action = np.concatenate([out["state"][1:], out["state"][-1:]], 0)
+    action[:, 3:7] /= np.linalg.norm(action[:, 3:7], axis=-1, keepdims=True)
+    out["action"] = action
+    out["cameras"] = [c.to_json() for c in cams]
+    out["task"] = str(m.get("instruction") or m.get("task") or "")
+    out["source_id"] = str(mpath.parent.resolve())
+    return out
+
+
+def _replay_job(job: tuple[str, list[str] | None, tuple[int, int] | None]) -> dict[str, Any]:
+    return replay_episode(*job)
+
+
+def convert_demos(
+    inputs: list[str],
+    out: Path,
+    dt_frames: int | None = None,
+    video: bool = True,
+    overwrite: bool = False,
+    workers: int = 1,
+    cameras: list[str] | None = None,
+    size: tuple[int, int] | None = None,
+    progress: bool = True,
+) -> Path:
+    """Convert every demo under ``inputs`` into one frame-pair dataset at ``out``."""
+    from tqdm import tqdm
+
+    from converters.pybullet.cameras import CameraConfig
+    from gafdata.profile import DEFAULT_DT_FRAMES, CameraSpec
+    from gafdata.writer import FramePairWriter
+
+    manifests = find_manifests(inputs)
+    if not manifests:
+        raise ConversionError(
+            f"{' '.join(inputs)}: no {MANIFEST_NAME} found (expected DIR/*/{MANIFEST_NAME})"
+        )
+    metas = [load_manifest(mp) for mp in manifests]
+    fps_set = {float(m["fps"]) for m in metas}
+    if len(fps_set) > 1:
+        raise ConversionError(
+            f"{inputs[0]}: the demos have different fps {sorted(fps_set)}; convert them apart"
+        )
+    fps = fps_set.pop()
+    # Check URDFs and logs of every episode before any rendering starts.
+    for mp, m in zip(manifests, metas, strict=True):
+        check_episode(mp, m)
+    rigs = []
+    for m in metas:
+        cams = [CameraConfig.from_json(c) for c in m["cameras"]] if m.get("cameras") else None
+        rigs.append(json.dumps([c.to_json() for c in cams]) if cams else "default")
+    same_rig = len(set(rigs)) == 1
+    jobs = [(str(mp), cameras, size) for mp in manifests]
+    first = replay_episode(*jobs[0]) if workers <= 1 else None
+
+    def results():
+        if workers <= 1:
+            yield first
+            for j in jobs[1:]:
+                yield replay_episode(*j)
+            return
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as ex:
+            pending = [ex.submit(_replay_job, j) for j in jobs[: workers + 1]]
+            nxt = len(pending)
+            while pending:
+                res = pending.pop(0).result()
+                if nxt < len(jobs):
+                    pending.append(ex.submit(_replay_job, jobs[nxt]))
+                    nxt += 1
+                yield res
+
+    it = results()
+    ep0 = next(it)
+    specs = [CameraSpec(c["name"], c["role"], int(c["width"]), int(c["height"])) for c in ep0["cameras"]]
+    static_cal = None
+    if same_rig:
+        static_cal = {
+            c.name: (ep0["K"][0, i], ep0["T_cam_from_world"][0, i])
+            for i, c in enumerate(specs)
+            if c.role != "wrist"
+        }
+    if int(fps) != fps:
+        raise ConversionError(f"{manifests[0]}: fps {fps} must be a whole number")
+    total = sum(int(m.get("num_frames") or 0) for m in metas) or None
+    source = {
+        "kind": "pybullet",
+        "inputs": [str(Path(i).resolve()) for i in inputs],
+        "tasks": sorted({str(m.get("task", "")) for m in metas}),
+        "episodes": len(manifests),
+        "ee_link": str(metas[0]["robot"].get("ee_link", "panda_grasptarget")),
+    }
+    with FramePairWriter.create(
+        out,
+        fps=int(fps),
+        cameras=specs,
+        source=source,
+        dt_frames=dt_frames or DEFAULT_DT_FRAMES,
+        video=video,
+        masks=True,
+        robot_type="panda",
+        ee_frame=source["ee_link"],
+        static_calibration=static_cal,
+        overwrite=overwrite,
+    ) as writer:
+        bar = tqdm(total=total, desc="convert", unit="frame", disable=not progress)
+        try:
+            ep = ep0
+            k = 0
+            while ep is not None:
+                if [c["name"] for c in ep["cameras"]] != [c.name for c in specs]:
+                    raise ConversionError(
+                        f"{manifests[k]}: its cameras differ from the first episode's; "
+                        "convert demos with one camera rig together"
+                    )
+                names = [c.name for c in specs]
+                for f in range(len(ep["state"])):
+                    writer.add_frame(
+                        images={n: ep["images"][f, i] for i, n in enumerate(names)},
+                        K={n: ep["K"][f, i] for i, n in enumerate(names)},
+                        T_cam_from_world={n: ep["T_cam_from_world"][f, i] for i, n in enumerate(names)},
+                        state=ep["state"][f],
+                        action=ep["action"][f],
+                        task=ep["task"],
+                        masks={n: ep["masks"][f, i] for i, n in enumerate(names)},
+                    )
+                    bar.update()
+                writer.save_episode(source_id=ep["source_id"])
+                k += 1
+                ep = next(it, None)
+        finally:
+            bar.close()
+    return Path(out)

@@ -1,0 +1,389 @@
+"""Share frame-pair datasets and policy checkpoints through the Hugging Face Hub.
+
+- :func:`push_dataset`: validate a local gaf dataset, render its card (``cards/dataset_card.md``) and a
+  contact sheet, and upload everything in **one commit** (a failed push commits nothing and never writes
+  into the local dataset; running it again completes it, skipping LFS files already uploaded). The
+  LeRobot codebase-version tag (``v3.0``) is set so ``LeRobotDataset(repo_id)`` loads it too.
+- :func:`pull_dataset`: download a revision into a hidden folder beside ``out``, validate it, and only
+  then rename it into place.
+- :func:`push_model`: upload a ``save_pretrained`` checkpoint (what ``lerobot-train`` writes under
+  ``checkpoints/<step>/pretrained_model``) with a model card (``cards/model_card.md``); it loads back
+  with ``<PolicyClass>.from_pretrained(repo_id)`` / ``--policy.path=repo_id``.
+
+The endpoint and the token are the Hub's: ``HF_ENDPOINT``, ``HF_TOKEN`` or the login cache
+(``hf auth login``). Tokens are never printed, logged or written into a card; error messages are scrubbed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import re
+import shutil
+import tempfile
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from gafdata.errors import GafDataError, ProfileError, one_line
+
+log = logging.getLogger(__name__)
+
+REPO_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*/[A-Za-z0-9][A-Za-z0-9._-]*$")
+#: Files of a checkpoint folder that are uploaded (as ``PreTrainedPolicy.push_model_to_hub`` does).
+MODEL_PATTERNS = ("*.safetensors", "*.json", "*.yaml", "*.md")
+
+
+class HubError(GafDataError):
+    """A Hub request failed (network, authentication, missing repo or revision)."""
+
+
+def check_repo_id(repo_id: str) -> str:
+    """``repo_id`` if it reads ``user/name`` (letters, digits, ``.``, ``_``, ``-``); else a one-line error."""
+    if not REPO_ID_RE.match(repo_id or "") or ".." in repo_id or repo_id.endswith((".git", ".")):
+        raise GafDataError(f"repo id {repo_id!r}: use USER/NAME (letters, digits, '.', '_', '-')")
+    return repo_id
+
+
+def _scrub(message: str) -> str:
+    """``message`` on one line with any token the process knows replaced by ``***``."""
+    text = one_line(message)
+    try:
+        from huggingface_hub import get_token
+
+        secrets = {get_token(), os.environ.get("HF_TOKEN"), os.environ.get("HUGGING_FACE_HUB_TOKEN")}
+    except Exception:
+        secrets = {os.environ.get("HF_TOKEN")}
+    for secret in secrets:
+        if secret:
+            text = text.replace(secret, "***")
+    return re.sub(r"hf_[A-Za-z0-9]{8,}", "hf_***", text)
+
+
+def _endpoint() -> str:
+    from huggingface_hub import constants
+
+    return constants.ENDPOINT
+
+
+@contextmanager
+def _hub_errors(action: str, repo_id: str, after: str) -> Iterator[None]:
+    """Turn the Hub client's exceptions into one-line :class:`HubError` messages (tokens scrubbed)."""
+    from huggingface_hub.errors import (
+        EntryNotFoundError,
+        HfHubHTTPError,
+        LocalEntryNotFoundError,
+        RepositoryNotFoundError,
+        RevisionNotFoundError,
+    )
+
+    where = f"{_endpoint()}"
+    try:
+        yield
+    except GafDataError:
+        raise
+    except RevisionNotFoundError as e:
+        raise HubError(
+            f"{action} {repo_id}: revision not found on {where} ({_scrub(str(e))[:200]}); {after}"
+        ) from e
+    except RepositoryNotFoundError as e:
+        raise HubError(
+            f"{action} {repo_id}: repository not found on {where} (or private: set HF_TOKEN or run "
+            f"`hf auth login`); {after}"
+        ) from e
+    except EntryNotFoundError as e:
+        raise HubError(
+            f"{action} {repo_id}: a file is missing on {where} ({_scrub(str(e))[:200]}); {after}"
+        ) from e
+    except HfHubHTTPError as e:
+        status = getattr(getattr(e, "response", None), "status_code", None)
+        if status in (401, 403):
+            raise HubError(
+                f"{action} {repo_id}: the Hub refused the credentials (HTTP {status}); set HF_TOKEN or run "
+                f"`hf auth login` with a token that may write to {repo_id.split('/')[0]}; {after}"
+            ) from e
+        raise HubError(f"{action} {repo_id} failed: HTTP {status}: {_scrub(str(e))[:300]}; {after}") from e
+    except LocalEntryNotFoundError as e:
+        raise HubError(f"{action} {repo_id}: {where} is unreachable ({_scrub(str(e))[:200]}); {after}") from e
+    except (OSError, RuntimeError, ValueError, ImportError) as e:
+        cause = e.__cause__ or e.__context__
+        detail = _scrub(f"{type(e).__name__}: {e}" + (f" ({type(cause).__name__}: {cause})" if cause else ""))
+        raise HubError(f"{action} {repo_id} failed: {detail[:300]}; {after}") from e
+    except Exception as e:  # httpx transport errors and the like
+        if type(e).__module__.split(".")[0] not in ("httpx", "httpcore", "urllib3", "requests", "h11"):
+            raise
+        raise HubError(
+            f"{action} {repo_id} failed: {_scrub(f'{type(e).__name__}: {e}')[:300]}; {after}"
+        ) from e
+
+
+def _api():
+    from huggingface_hub import HfApi
+
+    return HfApi(library_name="gaf")
+
+
+def _codebase_version(root: Path) -> str | None:
+    try:
+        return json.loads((root / "meta" / "info.json").read_text()).get("codebase_version")
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def dataset_files(root: str | Path) -> list[Path]:
+    """Files of a dataset folder that make up the published dataset (relative paths, sorted).
+
+    Left out: hidden files and folders (``.cache``, partial conversions), LeRobot's temporary ``images/``
+    and a ``README.md`` (the card is rendered fresh on every push).
+    """
+    root = Path(root)
+    out = []
+    for p in sorted(root.rglob("*")):
+        rel = p.relative_to(root)
+        if (
+            p.is_file()
+            and not any(part.startswith(".") for part in rel.parts)
+            and rel.parts[0]
+            not in (
+                "images",
+                "README.md",
+            )
+        ):
+            out.append(rel)
+    return out
+
+
+def _check_local_dataset(root: Path) -> None:
+    from gafdata.profile import GafMeta
+
+    if not (root / "meta" / "info.json").is_file():
+        raise GafDataError(
+            f"{root}: not a LeRobot dataset (no meta/info.json); pass the folder `gafdata convert` wrote"
+        )
+    GafMeta.read(root)  # a clear ProfileError when meta/gaf.json is missing or malformed
+    from gafdata.validate import validate_dataset
+
+    problems = validate_dataset(root)
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise ProfileError(
+            f"{root}: not a valid frame-pair dataset: {problems[0]}{more}; run `gafdata validate {root}`"
+        )
+
+
+def push_dataset(
+    root: str | Path,
+    repo_id: str,
+    private: bool = False,
+    branch: str | None = None,
+    commit_message: str | None = None,
+    contact_sheet: bool = True,
+    license: str = "apache-2.0",
+) -> str:
+    """Upload the gaf dataset at ``root`` to the dataset repo ``repo_id`` (created if needed).
+
+    One commit holds the dataset files, ``README.md`` (the card) and ``media/contact_sheet.png``; the
+    LeRobot version tag is moved to it. Returns the commit URL. The local folder is only read.
+    """
+    from huggingface_hub import CommitOperationAdd
+
+    from gafdata.cards import CONTACT_SHEET_PATH, render_dataset_card
+
+    root = Path(root)
+    check_repo_id(repo_id)
+    _check_local_dataset(root)
+    files = dataset_files(root)
+    with tempfile.TemporaryDirectory(prefix="gaf-push-") as tmp:
+        image_path: str | None = None
+        sheet = Path(tmp) / "contact_sheet.png"
+        if contact_sheet:
+            try:
+                from gafdata.view import contact_sheet as make_sheet
+
+                make_sheet(root, sheet)
+                image_path = CONTACT_SHEET_PATH
+            except GafDataError as e:  # e.g. every episode shorter than Δt: push without a picture
+                log.warning("no contact sheet for the card: %s", one_line(str(e)))
+        card = render_dataset_card(root, repo_id, image_path=image_path, license=license)
+        ops = [
+            CommitOperationAdd(path_in_repo=rel.as_posix(), path_or_fileobj=str(root / rel)) for rel in files
+        ]
+        ops.append(CommitOperationAdd(path_in_repo="README.md", path_or_fileobj=card.encode()))
+        if image_path:
+            ops.append(CommitOperationAdd(path_in_repo=image_path, path_or_fileobj=str(sheet)))
+        after = (
+            f"nothing was committed and {root} is unchanged; run the same `gafdata push` again "
+            "(files already uploaded are not sent twice)"
+        )
+        api = _api()
+        with _hub_errors("push to", repo_id, after):
+            api.create_repo(repo_id, repo_type="dataset", private=private, exist_ok=True)
+            if branch:
+                api.create_branch(repo_id, branch=branch, repo_type="dataset", exist_ok=True)
+            info = api.create_commit(
+                repo_id,
+                operations=ops,
+                commit_message=commit_message or f"gafdata push: {len(files)} dataset files",
+                repo_type="dataset",
+                revision=branch,
+            )
+        version = _codebase_version(root)
+        if version:
+            from huggingface_hub.errors import RevisionNotFoundError
+
+            with _hub_errors(
+                "tag", repo_id, "the dataset was pushed but LeRobot may not find its version tag"
+            ):
+                with contextlib.suppress(RevisionNotFoundError):
+                    api.delete_tag(repo_id, tag=version, repo_type="dataset")
+                api.create_tag(repo_id, tag=version, revision=info.oid, repo_type="dataset")
+    log.info("pushed %s to %s (%d files)", root, repo_id, len(files))
+    return str(info.commit_url)
+
+
+def pull_dataset(
+    repo_id: str,
+    out: str | Path,
+    revision: str | None = None,
+    overwrite: bool = False,
+) -> Path:
+    """Download the dataset repo ``repo_id`` (at ``revision``) to ``out`` and validate it.
+
+    The download goes into a hidden folder beside ``out``; ``out`` appears only when the dataset is
+    complete and valid (the card ``README.md`` and its picture come along). Returns ``out``.
+    """
+    from huggingface_hub import snapshot_download
+
+    check_repo_id(repo_id)
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise GafDataError(f"{out}: already exists; choose another --out or pass --overwrite")
+    partial = out.parent / f".{out.name}.pull-partial"
+    if partial.exists():
+        shutil.rmtree(partial)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        with _hub_errors("pull of", repo_id, f"nothing was written at {out}"):
+            snapshot_download(repo_id, repo_type="dataset", revision=revision, local_dir=partial)
+        shutil.rmtree(partial / ".cache", ignore_errors=True)
+        if not (partial / "meta" / "info.json").is_file():
+            raise GafDataError(
+                f"{repo_id}: not a LeRobot dataset (no meta/info.json in the repo); nothing was written"
+            )
+        if not (partial / "meta" / "gaf.json").is_file():
+            raise ProfileError(
+                f"{repo_id}: a LeRobot dataset without the gaf profile (no meta/gaf.json); convert it with "
+                f"`gafdata convert {repo_id} --out {out}`"
+            )
+        from gafdata.validate import validate_dataset
+
+        problems = validate_dataset(partial)
+        if problems:
+            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+            raise ProfileError(
+                f"{repo_id}: the downloaded dataset is not valid: {problems[0]}{more}; nothing was written"
+            )
+        if out.exists():
+            trash = out.parent / f".{out.name}.old-{os.getpid()}"
+            os.replace(out, trash)
+            os.replace(partial, out)
+            shutil.rmtree(trash, ignore_errors=True)
+        else:
+            os.replace(partial, out)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    return out
+
+
+def find_pretrained_dir(checkpoint: str | Path) -> Path:
+    """The ``pretrained_model`` folder (holding ``config.json``) of a checkpoint path.
+
+    Accepts the folder itself, a ``checkpoints/<step>`` folder, or a ``lerobot-train`` output folder
+    (then ``checkpoints/last`` is used).
+    """
+    d = Path(checkpoint)
+    for cand in (d, d / "pretrained_model", d / "checkpoints" / "last" / "pretrained_model"):
+        if (cand / "config.json").is_file():
+            return cand
+    raise GafDataError(
+        f"{d}: no config.json; pass a saved policy folder (lerobot-train's "
+        "outputs/<run>/checkpoints/<step>/pretrained_model, or a save_pretrained folder)"
+    )
+
+
+def _read_metrics(paths: list[str | Path] | None, metrics: Mapping[str, Any] | None) -> dict[str, Any]:
+    merged: dict[str, Any] = {}
+    for p in paths or []:
+        path = Path(p)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError as e:
+            raise GafDataError(f"{path}: metrics file not found") from e
+        except json.JSONDecodeError as e:
+            raise GafDataError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from e
+        if not isinstance(data, dict):
+            raise GafDataError(f"{path}: metrics must be a JSON object (psnr, ssim, lpips, pc_success, ...)")
+        merged.update(data)
+    merged.update(metrics or {})
+    return merged
+
+
+def push_model(
+    checkpoint_dir: str | Path,
+    repo_id: str,
+    private: bool = False,
+    branch: str | None = None,
+    metrics: Mapping[str, Any] | None = None,
+    metrics_files: list[str | Path] | None = None,
+    commit_message: str | None = None,
+) -> str:
+    """Upload a policy checkpoint to the model repo ``repo_id`` with a model card; returns the commit URL.
+
+    Works for any LeRobot policy saved with ``save_pretrained`` (GAF or not): the weights
+    (``model.safetensors``), ``config.json``, ``train_config.json`` and processor files are uploaded
+    unchanged, so ``from_pretrained(repo_id)`` restores the same policy. ``metrics`` / ``metrics_files``
+    (``lerobot-eval``'s ``eval_info.json`` or ``{"psnr": .., "ssim": .., "lpips": ..}``) go into the card.
+    """
+    from fnmatch import fnmatch
+
+    from huggingface_hub import CommitOperationAdd
+
+    from gafdata.cards import model_card_from_checkpoint
+
+    check_repo_id(repo_id)
+    d = find_pretrained_dir(checkpoint_dir)
+    if not any((d / w).is_file() for w in ("model.safetensors", "adapter_model.safetensors")):
+        raise GafDataError(f"{d}: no model.safetensors; the checkpoint is incomplete (rerun save_pretrained)")
+    try:
+        config = json.loads((d / "config.json").read_text())
+    except json.JSONDecodeError as e:
+        raise GafDataError(f"{d / 'config.json'}: not valid JSON ({e.msg} at line {e.lineno})") from e
+    if "type" not in config:
+        raise GafDataError(f"{d / 'config.json'}: no policy 'type'; not a LeRobot policy config")
+    all_metrics = _read_metrics(metrics_files, metrics)
+    card = model_card_from_checkpoint(d, repo_id, all_metrics)
+    files = [
+        p.relative_to(d)
+        for p in sorted(d.rglob("*"))
+        if p.is_file() and p.name != "README.md" and any(fnmatch(p.name, pat) for pat in MODEL_PATTERNS)
+    ]
+    ops = [CommitOperationAdd(path_in_repo=rel.as_posix(), path_or_fileobj=str(d / rel)) for rel in files]
+    ops.append(CommitOperationAdd(path_in_repo="README.md", path_or_fileobj=card.encode()))
+    api = _api()
+    after = f"nothing was committed and {d} is unchanged; run the same `gafdata push-model` again"
+    with _hub_errors("push of the model to", repo_id, after):
+        api.create_repo(repo_id, repo_type="model", private=private, exist_ok=True)
+        if branch:
+            api.create_branch(repo_id, branch=branch, repo_type="model", exist_ok=True)
+        info = api.create_commit(
+            repo_id,
+            operations=ops,
+            commit_message=commit_message or f"gafdata push-model: {config['type']} policy",
+            repo_type="model",
+            revision=branch,
+        )
+    return str(info.commit_url)

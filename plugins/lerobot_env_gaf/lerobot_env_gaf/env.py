@@ -1,0 +1,174 @@
+"""The gym env of the gaf PyBullet suite: the dataset's cameras, calibration and 8-d EE commands.
+
+Observations (one dict per step):
+
+- ``pixels``: camera name -> ``uint8 (H, W, 3)`` RGB, cameras in the dataset's order;
+- ``agent_pos``: ``float32 (8,)``, the EE state of the dataset (TCP position m, quaternion x, y, z, w,
+  gripper opening in [0, 1]) in the PyBullet world frame;
+- ``calibration``: ``float32 (25 * C,)``, per camera K (9, row-major) then ``T_cam_from_world``
+  (16, row-major), exactly as ``observation.calibration`` of a converted dataset;
+- ``environment_state`` (only with ``privileged=True``): the task's placement parameters
+  (``Task.param_names``), for scripted policies and debugging.
+
+Actions: ``float32 (8,)`` TCP target pose + gripper opening, as the dataset's ``action``; executed with
+the same IK controller and 1/10 s of physics as the demo recorder. Reward 1 on success, else 0;
+``info["is_success"]``; the episode terminates on success and is truncated at the step limit.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from converters.pybullet.cameras import DEFAULT_NOVEL, DEFAULT_SIZE, default_rig, render
+from converters.pybullet.sim import TaskSim
+from converters.pybullet.tasks import TASKS, make_task
+from gafdata.errors import GafDataError
+
+ENV_NAMESPACE = "gaf_pybullet"
+
+
+def select_cameras(cameras: str | list[str] | None, width: int, height: int, n_novel: int):
+    """The rig for ``cameras``: ``"all"`` (dataset default), ``"inputs"`` (no novel views) or names."""
+    rig = default_rig(width, height, n_novel)
+    if cameras in (None, "all"):
+        return rig
+    if cameras == "inputs":
+        return [c for c in rig if c.role != "novel"]
+    names = [c.strip() for c in cameras.split(",")] if isinstance(cameras, str) else list(cameras)
+    known = {c.name: c for c in rig}
+    bad = [n for n in names if n not in known]
+    if bad or not names:
+        raise GafDataError(f"cameras {bad or names}: choose from {list(known)}, 'all' or 'inputs'")
+    return [known[n] for n in names]
+
+
+class GafPybulletEnv(gym.Env):
+    """One task of the suite as a gymnasium env (see the module docstring)."""
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        task: str = "push_button",
+        cameras: str | list[str] | None = "all",
+        observation_width: int = DEFAULT_SIZE,
+        observation_height: int = DEFAULT_SIZE,
+        n_novel: int = DEFAULT_NOVEL,
+        privileged: bool = False,
+        terminate_on_success: bool = True,
+        render_mode: str | None = "rgb_array",
+        fps: int = 10,
+    ):
+        super().__init__()
+        self.task_name = task
+        self._task_cls = TASKS[make_task(task).name]
+        self.task_description = self._task_cls.instruction
+        self.cams = select_cameras(cameras, observation_width, observation_height, n_novel)
+        self.privileged = privileged
+        self.terminate_on_success = terminate_on_success
+        self.render_mode = render_mode
+        self.fps = fps
+        self.metadata = dict(self.metadata, render_fps=fps)
+        obs: dict[str, spaces.Space] = {
+            "pixels": spaces.Dict(
+                {c.name: spaces.Box(0, 255, (c.height, c.width, 3), np.uint8) for c in self.cams}
+            ),
+            "agent_pos": spaces.Box(-np.inf, np.inf, (8,), np.float32),
+            "calibration": spaces.Box(-np.inf, np.inf, (25 * len(self.cams),), np.float32),
+        }
+        if privileged:
+            n = len(self._task_cls.param_names)
+            obs["environment_state"] = spaces.Box(-np.inf, np.inf, (n,), np.float32)
+        self.observation_space = spaces.Dict(obs)
+        low = np.array([-1.0, -1.0, -0.1, -1, -1, -1, -1, 0.0], np.float32)
+        high = np.array([1.5, 1.0, 1.5, 1, 1, 1, 1, 1.0], np.float32)
+        self.action_space = spaces.Box(low, high, dtype=np.float32)
+        self.sim: TaskSim | None = None
+        self._last: dict[str, Any] | None = None
+
+    @property
+    def task(self) -> str:
+        """The language instruction (LeRobot reads ``task`` or ``task_description``)."""
+        return self.task_description
+
+    # gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        episode_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
+        if self.sim is not None:
+            self.sim.close()
+        self.sim = TaskSim(self.task_name, seed=episode_seed, fps=self.fps)
+        self.episode_seed = episode_seed
+        obs = self._observe()
+        return obs, {"is_success": False, "seed": episode_seed}
+
+    def step(self, action):
+        if self.sim is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (8,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be 8 finite values (x y z qx qy qz qw gripper), got {a}")
+        n = np.linalg.norm(a[3:7])
+        a[3:7] = a[3:7] / n if n > 1e-6 else self.sim.state()[3:7]
+        self.sim.step(a)
+        success = self.sim.success()
+        obs = self._observe()
+        terminated = bool(success and self.terminate_on_success)
+        return obs, float(success), terminated, False, {"is_success": bool(success)}
+
+    def render(self):
+        if self._last is None:
+            return np.zeros((self.cams[0].height, self.cams[0].width, 3), np.uint8)
+        return self._last["pixels"][self.cams[0].name].copy()
+
+    def close(self):
+        if self.sim is not None:
+            self.sim.close()
+            self.sim = None
+
+    # helpers
+    def _observe(self) -> dict[str, Any]:
+        assert self.sim is not None
+        out = render(self.sim.bc, self.cams, self.sim.panda, with_masks=False)
+        calib = np.concatenate(
+            [
+                np.concatenate([out[c.name]["K"].reshape(9), out[c.name]["T_cam_from_world"].reshape(16)])
+                for c in self.cams
+            ]
+        ).astype(np.float32)
+        obs: dict[str, Any] = {
+            "pixels": {c.name: out[c.name]["image"] for c in self.cams},
+            "agent_pos": self.sim.state().astype(np.float32),
+            "calibration": calib,
+        }
+        if self.privileged:
+            obs["environment_state"] = self.sim.task.param_vector(self.sim.params).astype(np.float32)
+        self._last = obs
+        return obs
+
+
+def make_env(task: str, max_episode_steps: int | None = None, **kwargs: Any) -> gym.Env:
+    """``gym.make`` of one task (module-level so that vector-env workers can pickle it)."""
+    import lerobot_env_gaf  # noqa: F401 - registers the ids in this process
+
+    steps = max_episode_steps or TASKS[task].max_steps
+    return gym.make(f"{ENV_NAMESPACE}/{task}", max_episode_steps=steps, disable_env_checker=True, **kwargs)
+
+
+def register_envs() -> None:
+    """``gym.register`` every task as ``gaf_pybullet/<task>`` (idempotent)."""
+    from gymnasium.envs.registration import registry
+
+    for name, cls in TASKS.items():
+        gid = f"{ENV_NAMESPACE}/{name}"
+        if gid not in registry:
+            gym.register(
+                id=gid,
+                entry_point="lerobot_env_gaf.env:GafPybulletEnv",
+                max_episode_steps=cls.max_steps,
+                kwargs={"task": name},
+            )
