@@ -105,8 +105,15 @@ def build_features(
 
 
 def _quiet_encoders() -> None:
-    """Keep SVT-AV1's banner and FFmpeg's muxer notes off the terminal (progress bars stay readable)."""
+    """Keep SVT-AV1's banner, FFmpeg's muxer notes and ``datasets``' per-episode "Map:" bars off the
+    terminal, so the converters' own progress bars and one-line errors stay readable."""
     os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1: errors only
+    try:
+        import datasets
+
+        datasets.disable_progress_bars()
+    except ImportError:
+        pass
     try:
         import av
 

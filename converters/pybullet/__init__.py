@@ -43,6 +43,11 @@ def add_arguments(group) -> None:
         default=None,
         help="render size WIDTHxHEIGHT instead of the manifest's (e.g. 256x256)",
     )
+    group.add_argument(
+        "--pybullet-no-masks",
+        action="store_true",
+        help="leave out the gripper masks (for policies that read every image feature as a camera)",
+    )
 
 
 def convert(inputs: list[str], args: argparse.Namespace) -> Path:
@@ -58,4 +63,5 @@ def convert(inputs: list[str], args: argparse.Namespace) -> Path:
         workers=int(getattr(args, "workers", 1) or 1),
         cameras=[c.strip() for c in cams.split(",") if c.strip()] if cams else None,
         size=getattr(args, "pybullet_size", None),
+        masks=not getattr(args, "pybullet_no_masks", False),
     )

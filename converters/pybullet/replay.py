@@ -410,8 +410,13 @@ def convert_demos(
     cameras: list[str] | None = None,
     size: tuple[int, int] | None = None,
     progress: bool = True,
+    masks: bool = True,
 ) -> Path:
-    """Convert every demo under ``inputs`` into one frame-pair dataset at ``out``."""
+    """Convert every demo under ``inputs`` into one frame-pair dataset at ``out``.
+
+    ``masks=False`` leaves out the gripper masks (for policies that take every image feature as an
+    input camera, such as LeRobot's ``diffusion``).
+    """
     from tqdm import tqdm
 
     from converters.pybullet.cameras import CameraConfig
@@ -487,7 +492,7 @@ def convert_demos(
         source=source,
         dt_frames=dt_frames or DEFAULT_DT_FRAMES,
         video=video,
-        masks=True,
+        masks=masks,
         robot_type="panda",
         ee_frame=source["ee_link"],
         static_calibration=static_cal,
@@ -512,7 +517,7 @@ def convert_demos(
                         state=ep["state"][f],
                         action=ep["action"][f],
                         task=ep["task"],
-                        masks={n: ep["masks"][f, i] for i, n in enumerate(names)},
+                        masks={n: ep["masks"][f, i] for i, n in enumerate(names)} if masks else None,
                     )
                     bar.update()
                 writer.save_episode(source_id=ep["source_id"])

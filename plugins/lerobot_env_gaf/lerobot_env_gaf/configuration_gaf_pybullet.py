@@ -37,6 +37,8 @@ class GafPybulletEnvConfig(EnvConfig):
     task's). cameras: "all" | "inputs" | "cam1,cam2". observation_width/height: image size (px).
     n_novel: number of novel-view cameras in the rig. privileged: also return the task's placement
     parameters as ``environment_state``. terminate_on_success: end an episode when it succeeds.
+    placement: fixed placement parameters "x,y,yaw" (m, m, rad, world frame; ``nan`` keeps one seeded)
+    instead of the seeded random placement, for spatial-generalisation grids.
     """
 
     task: str | None = "push_button"
@@ -48,6 +50,7 @@ class GafPybulletEnvConfig(EnvConfig):
     n_novel: int = 4
     privileged: bool = False
     terminate_on_success: bool = True
+    placement: str | None = None
     render_mode: str = "rgb_array"
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
@@ -96,6 +99,7 @@ class GafPybulletEnvConfig(EnvConfig):
             "terminate_on_success": self.terminate_on_success,
             "render_mode": self.render_mode,
             "fps": self.fps,
+            "placement": self.placement,
         }
 
     def create_envs(

@@ -46,6 +46,16 @@ def select_cameras(cameras: str | list[str] | None, width: int, height: int, n_n
     return [known[n] for n in names]
 
 
+def parse_placement(placement: str | list[float] | None, names: tuple[str, ...]) -> dict[str, float] | None:
+    """Fixed placement parameters from ``"x,y,yaw"`` (``nan`` keeps a parameter seeded), or None."""
+    if placement is None or placement == "":
+        return None
+    values = [float(v) for v in placement.split(",")] if isinstance(placement, str) else list(placement)
+    if len(values) != len(names):
+        raise GafDataError(f"placement {placement!r}: give {len(names)} values ({', '.join(names)})")
+    return dict(zip(names, values, strict=True))
+
+
 class GafPybulletEnv(gym.Env):
     """One task of the suite as a gymnasium env (see the module docstring)."""
 
@@ -62,10 +72,12 @@ class GafPybulletEnv(gym.Env):
         terminate_on_success: bool = True,
         render_mode: str | None = "rgb_array",
         fps: int = 10,
+        placement: str | list[float] | None = None,
     ):
         super().__init__()
         self.task_name = task
         self._task_cls = TASKS[make_task(task).name]
+        self.placement = parse_placement(placement, self._task_cls.param_names)
         self.task_description = self._task_cls.instruction
         self.cams = select_cameras(cameras, observation_width, observation_height, n_novel)
         self.privileged = privileged
@@ -101,7 +113,12 @@ class GafPybulletEnv(gym.Env):
         episode_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
         if self.sim is not None:
             self.sim.close()
-        self.sim = TaskSim(self.task_name, seed=episode_seed, fps=self.fps)
+        params = None
+        if self.placement is not None:
+            # Seeded placement for any parameter the fixed placement leaves as NaN.
+            sampled = make_task(self.task_name).sample(np.random.default_rng(episode_seed))
+            params = {k: (sampled[k] if np.isnan(v) else v) for k, v in self.placement.items()}
+        self.sim = TaskSim(self.task_name, seed=episode_seed, fps=self.fps, params=params)
         self.episode_seed = episode_seed
         obs = self._observe()
         return obs, {"is_success": False, "seed": episode_seed}

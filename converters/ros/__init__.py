@@ -1,0 +1,40 @@
+"""ROS 1 bags, ROS 2 bags and MCAP recordings (ROS 2 and Foxglove schemas) -> frame-pair datasets.
+
+The converter interface of :mod:`converters` (``KIND``, ``DESCRIPTION``, ``detect``, ``add_arguments``,
+``convert``). Modules, one concern each: ``sources`` (reading every container), ``messages``
+(decoding), ``tf`` (the TF buffer), ``sync`` (time synchronisation), ``mapping`` (the YAML mapping),
+``inspect`` (what a recording holds) and ``conversion`` (the two-pass conversion; not ``convert``,
+which would shadow this package's ``convert`` function once imported).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+KIND = "ros"
+DESCRIPTION = "ROS 1 .bag, ROS 2 bag folders / .db3, and .mcap (ROS 2 or Foxglove schemas)"
+
+
+def detect(inputs: list[str]) -> bool:
+    """True when every input is a .bag, .mcap or .db3 file or a folder with metadata.yaml."""
+    from converters.ros.sources import is_recording_path
+
+    return bool(inputs) and all(is_recording_path(Path(i)) for i in inputs)
+
+
+def add_arguments(group: argparse._ArgumentGroup) -> None:
+    group.add_argument(
+        "--mapping", default=None, help="mapping YAML (default: what `gafdata inspect` suggests)"
+    )
+    group.add_argument(
+        "--fps", type=int, default=None, help="output frames per second (overrides the mapping)"
+    )
+    group.add_argument("--task", default=None, help="task text of every episode (overrides the mapping)")
+    group.add_argument("--resume", action="store_true", help="continue an interrupted multi-input conversion")
+
+
+def convert(inputs: list[str], args: argparse.Namespace) -> Path:
+    from converters.ros.conversion import convert as _convert
+
+    return _convert(inputs, args)

@@ -1,0 +1,26 @@
+"""``gafdata inspect INPUT [--json]``: what a ROS / MCAP recording holds, and a suggested mapping."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "inspect"
+HELP = "list a recording's topics, types, counts, rates, time span and TF tree, and suggest a mapping"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("input", help="recording: .mcap, .bag, .db3 or a ROS 2 bag folder")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+
+    from converters.ros.inspect import inspect_recording, render_text
+
+    report = inspect_recording(args.input)
+    if args.json:
+        print(json.dumps(report, indent=1, default=str))
+    else:
+        print(render_text(report))
+    return 0
