@@ -1,0 +1,336 @@
+"""The refiner's diffusion: action parameterisation, training loss and the DDIM sampling loop.
+
+Action parameterisation (notes §1): per horizon step s the relative pose
+``T_ee_from_target[s] = inv(T_world_from_ee(t)) @ T_world_from_target[s]`` in the current end-effector
+frame, as translation (m) and rotation vector (rad), min/max normalised to [-1, 1] with symmetric ranges
+``[-translation_range, translation_range]`` and ``[-rotation_range, rotation_range]``: a 6-d vector.
+Gripper open/close is a separate per-step Bernoulli (BCE on the commanded opening in [0, 1]).
+
+Training (:meth:`ActionRefiner.loss`): noise the ground-truth action at a random timestep of diffusers'
+``DDIMScheduler`` (``squaredcos_cap_v2``, ``num_train_timesteps``), render the gripper at the noisy poses
+(:func:`render_guidance`), and regress ``L1(D) + L1(eps) + BCE(g)``, where ``D`` is, per rendered gripper
+pixel, the 3D displacement (current EE frame, divided by ``translation_range``) that moves the gripper
+point from its noisy pose to its true pose.
+
+Sampling (:meth:`ActionRefiner.sample`): from an init action noised to an intermediate level
+(``init_noise_level``), or from pure noise when there is none, run ``num_inference_steps`` DDIM steps; each
+step moves the rendered points by the predicted ``D``, recovers each step's pose by a rigid fit
+(:func:`gafmodel.init_action.rigid_transform`) and hands it to the scheduler as the predicted clean
+sample. Steps whose gripper is seen by no camera fall back to the ``eps`` prediction.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from gafmodel.geometry import invert_transform, make_transform, matrix_to_rotvec, rotvec_to_matrix
+from gafmodel.init_action import rigid_transform
+from gafmodel.refiner.guidance import Guidance, render_guidance
+from gafmodel.refiner.network import RefinerTransformer
+
+REFINER_PRESETS: dict[str, dict[str, Any]] = {
+    "tiny": dict(dim=128, depth=2, heads=4, image_size=(64, 64), patch=16),
+    "base": dict(dim=512, depth=8, heads=8, image_size=(128, 128), patch=16),
+    "large": dict(dim=1024, depth=8, heads=16, image_size=(128, 128), patch=16),  # the paper's refiner
+}
+
+
+@dataclass
+class RefinerConfig:
+    """Hyper-parameters of :class:`ActionRefiner`.
+
+    Attributes:
+        n_cameras: guidance cameras C. horizon: steps S per chunk (paper 8).
+        dim, depth, heads, patch, image_size ``(h, w)``: transformer width, blocks, heads, patch edge (px)
+            and the guidance resolution (px).
+        gaf_channels: add GAF's renders (3 channels) to each guidance image.
+        translation_range (m), rotation_range (rad): the symmetric min/max bounds that map the relative
+            action to [-1, 1].
+        num_train_timesteps, num_inference_steps: DDIM schedule lengths (paper 50 and 3).
+        init_noise_level: fraction of the schedule at which sampling starts from the init action (0, 1].
+        loss_weights: weights of the ``D``, ``eps`` and ``g`` terms.
+        mesh: gripper mesh for the guidance (``collision`` or ``visual``).
+        x0_source: what each DDIM step takes as the clean sample: ``points`` (the paper: rigid fit of the
+            points moved by ``D``) or ``eps`` (from the predicted noise; an ablation).
+    """
+
+    n_cameras: int = 3
+    horizon: int = 8
+    dim: int = 128
+    depth: int = 2
+    heads: int = 4
+    patch: int = 16
+    image_size: tuple[int, int] = (64, 64)
+    gaf_channels: bool = False
+    translation_range: float = 0.15
+    rotation_range: float = 0.8
+    num_train_timesteps: int = 50
+    num_inference_steps: int = 3
+    init_noise_level: float = 0.5
+    loss_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    mesh: str = "collision"
+    x0_source: str = "points"
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.image_size = tuple(self.image_size)  # type: ignore[assignment]
+        self.loss_weights = tuple(self.loss_weights)  # type: ignore[assignment]
+        if not 0 < self.init_noise_level <= 1:
+            raise ValueError(f"init_noise_level must be in (0, 1], got {self.init_noise_level}")
+        if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
+            raise ValueError("num_inference_steps must be in [1, num_train_timesteps]")
+        if self.x0_source not in ("points", "eps"):
+            raise ValueError(f"x0_source must be 'points' or 'eps', got {self.x0_source!r}")
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> RefinerConfig:
+        """A size preset (``tiny``, ``base``, ``large``) with overrides."""
+        if name not in REFINER_PRESETS:
+            raise ValueError(f"unknown refiner size {name!r}; choose one of {sorted(REFINER_PRESETS)}")
+        return cls(**{**REFINER_PRESETS[name], **overrides})
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def encode_relative(T_ee_from_target: Tensor, translation_range: float, rotation_range: float) -> Tensor:
+    """Normalised 6-d actions ``(..., 6)`` from relative poses ``(..., 4, 4)``."""
+    t = T_ee_from_target[..., :3, 3] / translation_range
+    r = matrix_to_rotvec(T_ee_from_target[..., :3, :3]) / rotation_range
+    return torch.cat([t, r], dim=-1)
+
+
+def decode_relative(x: Tensor, translation_range: float, rotation_range: float) -> Tensor:
+    """Relative poses ``(..., 4, 4)`` from normalised 6-d actions ``(..., 6)``."""
+    return make_transform(rotvec_to_matrix(x[..., 3:] * rotation_range), x[..., :3] * translation_range)
+
+
+def make_scheduler(config: RefinerConfig) -> Any:
+    """diffusers' ``DDIMScheduler`` with the cosine (``squaredcos_cap_v2``) schedule, clean-sample output."""
+    from diffusers import DDIMScheduler
+
+    return DDIMScheduler(
+        num_train_timesteps=config.num_train_timesteps,
+        beta_schedule="squaredcos_cap_v2",
+        prediction_type="sample",
+        clip_sample=False,
+        timestep_spacing="trailing",
+        set_alpha_to_one=True,
+    )
+
+
+@dataclass
+class RefinerInputs:
+    """What the refiner sees for ``B`` samples and ``C`` cameras.
+
+    ``images (B, C, 3, H, W)`` in [0, 1], ``K (B, C, 3, 3)``, ``T_cam_from_world (B, C, 4, 4)``,
+    ``T_world_from_ee (B, 4, 4)`` (now), ``opening (B,)`` in [0, 1] (now), ``gaf_renders (B, C, 3, H, W)``
+    or None.
+    """
+
+    images: Tensor
+    K: Tensor
+    T_cam_from_world: Tensor
+    T_world_from_ee: Tensor
+    opening: Tensor
+    gaf_renders: Tensor | None = None
+
+
+class ActionRefiner(nn.Module):
+    """The action-vision-aligned denoiser (see the module docstring)."""
+
+    def __init__(self, config: RefinerConfig) -> None:
+        super().__init__()
+        self.config = config
+        in_ch = 4 + 3 + (3 if config.gaf_channels else 0)  # RGB, mask, candidate points, GAF render
+        self.net = RefinerTransformer(
+            in_ch,
+            config.n_cameras,
+            config.horizon,
+            config.image_size,
+            config.patch,
+            config.dim,
+            config.depth,
+            config.heads,
+        )
+        self.scheduler = make_scheduler(config)
+
+    # -- parameterisation -------------------------------------------------------------------------
+    def encode(self, T_ee_from_target: Tensor) -> Tensor:
+        """``(B, S, 4, 4)`` relative poses -> ``(B, S, 6)`` normalised actions."""
+        return encode_relative(T_ee_from_target, self.config.translation_range, self.config.rotation_range)
+
+    def decode(self, x: Tensor) -> Tensor:
+        """``(B, S, 6)`` normalised actions -> ``(B, S, 4, 4)`` relative poses."""
+        return decode_relative(x, self.config.translation_range, self.config.rotation_range)
+
+    def guidance(self, inp: RefinerInputs, T_ee_from_candidate: Tensor, opening: Tensor) -> Guidance:
+        return render_guidance(
+            inp.images,
+            inp.K,
+            inp.T_cam_from_world,
+            inp.T_world_from_ee,
+            T_ee_from_candidate,
+            opening,
+            self.config.image_size,
+            inp.gaf_renders if self.config.gaf_channels else None,
+            self.config.mesh,
+        )
+
+    def _net(self, g: Guidance, x_t: Tensor, opening: Tensor, t: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The network on the guidance plus, per gripper pixel, its candidate point in the current EE frame
+        (divided by ``translation_range``; 0 off the gripper), from which ``D`` is an affine map."""
+        T_n = self.decode(x_t)  # (B, S, 4, 4)
+        p = g.points_ee
+        x_c = torch.einsum("bsij,bcshwj->bcshwi", T_n[..., :3, :3], p) + T_n[:, None, :, None, None, :3, 3]
+        x_c = torch.where(g.mask[..., None], x_c / self.config.translation_range, torch.zeros_like(x_c))
+        x = torch.cat([g.network_input(), x_c.permute(0, 1, 2, 5, 3, 4).to(p.dtype)], dim=3)
+        return self.net(x, x_t, opening, t)
+
+    # -- training ----------------------------------------------------------------------------------
+    def loss(
+        self,
+        inp: RefinerInputs,
+        T_ee_from_target: Tensor,
+        target_opening: Tensor,
+        valid: Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> dict[str, Tensor]:
+        """Training loss for ground-truth relative poses ``(B, S, 4, 4)`` and openings ``(B, S)`` in [0, 1].
+
+        ``valid (B, S)`` bool masks padded steps out of every term. Returns ``loss`` and its detached
+        parts ``loss_D``, ``loss_eps``, ``loss_g``.
+        """
+        B, S = T_ee_from_target.shape[:2]
+        dev = inp.images.device
+        valid = torch.ones(B, S, dtype=torch.bool, device=dev) if valid is None else valid.bool()
+        x0 = self.encode(T_ee_from_target.float())
+        eps = torch.randn(x0.shape, generator=generator, device=dev, dtype=x0.dtype)
+        t = torch.randint(0, self.config.num_train_timesteps, (B,), generator=generator, device=dev)
+        x_t = self.scheduler.add_noise(x0, eps, t)
+        T_noisy = self.decode(x_t)
+        with torch.no_grad():
+            g = self.guidance(inp, T_noisy, inp.opening[:, None].expand(B, S))
+        D_hat, eps_hat, g_logit = self._net(g, x_t, inp.opening, t)
+        # Ground-truth denoising direction on every rendered gripper pixel (current EE frame, normalised).
+        p = g.points_ee  # (B, C, S, h, w, 3)
+        R_n, t_n = T_noisy[..., :3, :3], T_noisy[..., :3, 3]
+        R_g, t_g = T_ee_from_target[..., :3, :3].float(), T_ee_from_target[..., :3, 3].float()
+        x_noisy = torch.einsum("bsij,bcshwj->bcshwi", R_n, p) + t_n[:, None, :, None, None]
+        x_true = torch.einsum("bsij,bcshwj->bcshwi", R_g, p) + t_g[:, None, :, None, None]
+        D_gt = (x_true - x_noisy) / self.config.translation_range
+        m = g.mask & valid[:, None, :, None, None]
+        n_px = m.sum().clamp_min(1)
+        loss_D = ((D_hat - D_gt).abs().sum(-1) * m).sum() / (3 * n_px)
+        vs = valid.to(x0.dtype)
+        loss_eps = ((eps_hat - eps).abs().mean(-1) * vs).sum() / vs.sum().clamp_min(1)
+        bce = F.binary_cross_entropy_with_logits(
+            g_logit, target_opening.float().clamp(0, 1), reduction="none"
+        )
+        loss_g = (bce * vs).sum() / vs.sum().clamp_min(1)
+        wD, we, wg = self.config.loss_weights
+        total = wD * loss_D + we * loss_eps + wg * loss_g
+        return {
+            "loss": total,
+            "loss_D": loss_D.detach(),
+            "loss_eps": loss_eps.detach(),
+            "loss_g": loss_g.detach(),
+        }
+
+    # -- inference ---------------------------------------------------------------------------------
+    def timesteps(self, from_init: bool) -> list[int]:
+        """The DDIM timesteps of one sampling run: the last ``num_inference_steps`` of a schedule whose
+        spacing puts its start at ``init_noise_level`` (from an init action) or the full schedule."""
+        n = self.config.num_inference_steps
+        n_full = max(n, math.ceil(n / self.config.init_noise_level)) if from_init else n
+        self.scheduler.set_timesteps(n_full)
+        return [int(x) for x in self.scheduler.timesteps[-n:]]
+
+    def denoised_from_points(self, g: Guidance, T_noisy: Tensor, D_hat: Tensor) -> tuple[Tensor, Tensor]:
+        """Rigid fit of each step's pose to the moved points.
+
+        Returns ``T_ee_from_target (B, S, 4, 4)`` and ``ok (B, S)`` (at least 3 gripper pixels seen).
+        """
+        B, C, S, h, w, _ = g.points_ee.shape
+        p = g.points_ee.permute(0, 2, 1, 3, 4, 5).reshape(B, S, C * h * w, 3)
+        m = g.mask.permute(0, 2, 1, 3, 4).reshape(B, S, C * h * w)
+        D = D_hat.permute(0, 2, 1, 3, 4, 5).reshape(B, S, C * h * w, 3) * self.config.translation_range
+        x_noisy = p @ T_noisy[..., :3, :3].transpose(-1, -2) + T_noisy[..., None, :3, 3]
+        dst = x_noisy + D
+        ok = m.sum(-1) >= 3
+        w_ = torch.where(ok[..., None], m.to(p.dtype), torch.ones_like(p[..., 0]))
+        pts_src = torch.where(ok[..., None, None], p, p + torch.randn_like(p) * 1e-3)
+        dst = torch.where(ok[..., None, None], dst, pts_src)
+        T_fit = rigid_transform(pts_src, dst, w_)
+        assert isinstance(T_fit, Tensor)
+        return T_fit.to(T_noisy.dtype), ok
+
+    @torch.no_grad()
+    def sample(
+        self,
+        inp: RefinerInputs,
+        T_ee_from_init: Tensor | None = None,
+        generator: torch.Generator | None = None,
+        timings: dict[str, float] | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """Denoise one chunk.
+
+        Args:
+            inp: the observation.
+            T_ee_from_init: ``(B, S, 4, 4)`` init action relative to the current EE frame, or None to start
+                from pure noise (the "without GAF" ablation).
+            generator: CPU generator of the sampling noise.
+            timings: optional dict that accumulates seconds in ``guidance`` (rendering) and ``denoise``.
+
+        Returns:
+            ``T_ee_from_target (B, S, 4, 4)`` and gripper-open probabilities ``(B, S)``.
+        """
+        B, S = inp.images.shape[0], self.config.horizon
+        dev = inp.images.device
+        steps = self.timesteps(from_init=T_ee_from_init is not None)
+        tm = timings if timings is not None else {}
+        noise = torch.randn((B, S, 6), generator=generator).to(dev)
+        if T_ee_from_init is None:
+            x = noise
+        else:
+            x0 = self.encode(T_ee_from_init.float())
+            x = self.scheduler.add_noise(x0, noise, torch.full((B,), steps[0], dtype=torch.long, device=dev))
+        p_open = inp.opening[:, None].expand(B, S).float()
+        x0_hat = x
+        for t in steps:
+            t0 = time.perf_counter()
+            T_noisy = self.decode(x)
+            g = self.guidance(inp, T_noisy, (p_open > 0.5).float())
+            t1 = time.perf_counter()
+            tm["guidance"] = tm.get("guidance", 0.0) + t1 - t0
+            tt = torch.full((B,), t, dtype=torch.long, device=dev)
+            D_hat, eps_hat, g_logit = self._net(g, x, inp.opening, tt)
+            if self.config.x0_source == "points":
+                T_fit, ok = self.denoised_from_points(g, T_noisy, D_hat)
+            else:
+                T_fit, ok = T_noisy, torch.zeros(B, S, dtype=torch.bool, device=dev)
+            ab = self.scheduler.alphas_cumprod[t].to(x.dtype)
+            x0_eps = (x - (1 - ab).sqrt() * eps_hat) / ab.sqrt()
+            x0_hat = torch.where(ok[..., None], self.encode(T_fit), x0_eps)
+            x = self.scheduler.step(x0_hat, t, x).prev_sample
+            p_open = torch.sigmoid(g_logit)
+            tm["denoise"] = tm.get("denoise", 0.0) + time.perf_counter() - t1
+        # The last clean estimate (the scheduler's own last sample keeps alpha_bar(0) < 1 worth of noise).
+        return self.decode(x0_hat), p_open
+
+
+def absolute_from_relative(T_world_from_ee: Tensor, T_ee_from_target: Tensor) -> Tensor:
+    """World-frame targets ``(B, S, 4, 4)`` from the current pose ``(B, 4, 4)`` and relative ones."""
+    return T_world_from_ee[:, None] @ T_ee_from_target
+
+
+def relative_from_absolute(T_world_from_ee: Tensor, T_world_from_target: Tensor) -> Tensor:
+    """Relative poses ``(B, S, 4, 4)`` in the current EE frame from world-frame targets."""
+    return invert_transform(T_world_from_ee)[:, None] @ T_world_from_target

@@ -1,0 +1,201 @@
+"""Configuration of the GAF policy (``--policy.type=gaf``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.configs.types import FeatureType
+from lerobot.optim import AdamWConfig, DiffuserSchedulerConfig
+
+STAGES = ("world_model", "refiner")
+SIZES = ("tiny", "base", "large")
+CALIBRATION_KEY = "observation.calibration"
+STATE_KEY = "observation.state"
+IMAGE_PREFIX = "observation.images."
+
+
+@PreTrainedConfig.register_subclass("gaf")
+@dataclass
+class GafConfig(PreTrainedConfig):
+    """GAF: a 4D Gaussian world model (stage 1) and an action-vision-aligned diffusion refiner (stage 2).
+
+    Training runs in two stages on the same gaf-profile dataset, one flag apart::
+
+        lerobot-train --policy.type=gaf --policy.stage=world_model --dataset.root=DS ...
+        lerobot-train --policy.type=gaf --policy.stage=refiner \\
+            --policy.world_model_path=OUT1/checkpoints/last/pretrained_model --dataset.root=DS ...
+
+    Ablations are flags: ``--policy.stage=world_model`` checkpoints execute the init action directly
+    ("without refinement"); ``--policy.use_world_model=false`` trains and runs the same refiner from pure
+    noise, with no GAF guidance and no init action ("without GAF").
+
+    Required inputs: ``observation.state`` (8-d: EE position in m (world), quaternion x, y, z, w, gripper
+    opening in [0, 1]), ``observation.calibration`` (per camera 9 values of K then 16 of
+    ``T_cam_from_world``, row-major, named ``<cam>.K00 .. <cam>.T33``) and
+    ``observation.images.<cam>`` for every camera in ``input_cameras`` and ``world_model_cameras``.
+    Output: ``action``, the absolute 8-d EE command (same layout as the state). Dataset-only features
+    (``masks.<cam>``, other cameras) are used for training when present and never needed at rollout.
+
+    Parameters most users change: ``stage``, ``world_model_path``, ``model_size``, ``use_world_model``,
+    ``input_cameras``, ``num_inference_steps``, ``optimizer_lr``, ``scheduler_warmup_steps``.
+
+    Fields:
+        stage: ``world_model`` (train GAF on frame pairs; rollouts execute the init action) or
+            ``refiner`` (freeze GAF, train the refiner; rollouts run GAF -> init action -> refinement).
+        world_model_path: checkpoint folder (``.../pretrained_model``) or Hub repo id of a world-model
+            stage GAF policy; required for ``stage=refiner`` with ``use_world_model=true``.
+        use_world_model: False is the "without GAF" ablation (refiner denoises from pure noise).
+        async_inference: predict the next chunk in a background thread while the current one executes.
+        model_size: ``tiny`` (CPU), ``base`` or ``large`` (the paper's): presets of both GAF and refiner.
+        dt_frames: frames between t and the future frame the world model predicts (paper 8).
+        n_action_steps: actions per chunk, the refiner's horizon (paper 8); <= dt_frames.
+        input_cameras: cameras whose images carry the refiner's guidance (the gripper rendered at every
+            candidate pose). The calibration vector may hold more cameras: selected by feature names.
+        world_model_cameras: GAF's input views (>= 2, static), first = the frame of the Gaussians.
+        target_cameras: GAF's supervision views at t and t + dt; None = every other camera in the batch.
+        calibration_names: element names of ``observation.calibration`` (filled from the dataset).
+        num_train_timesteps, num_inference_steps: DDIM schedule (paper 50 / 3).
+        init_noise_level: fraction of the schedule at which sampling starts from the init action.
+        translation_range (m), rotation_range (rad): min/max bounds of the relative action.
+        guidance_gaf_render: add GAF's render of the future scene to every guidance image.
+        guidance_mesh: gripper mesh used for guidance (``collision``: fast, ``visual``: detailed).
+        refiner_image_size: side (px) of the guidance images; None = the size preset's (tiny 64, base and
+            large 128), capped at the camera resolution. A multiple of 16.
+        refiner_x0_source: clean-sample estimate of each DDIM step: ``points`` (the paper: rigid fit of
+            the rendered gripper points moved by the predicted D) or ``eps`` (from the predicted noise).
+        lpips_weight: LPIPS (VGG) weight of the world-model loss (paper 0.05; skipped if weights absent).
+        render_backend: renderer backend for GAF (``auto``: gsplat on CUDA, torch otherwise).
+        optimizer_lr: None = the stage's default (2e-5 world model, 1e-4 refiner).
+        backbone_lr_scale: GAF backbone learning rate relative to its heads (paper 0.1).
+        optimizer_weight_decay, optimizer_grad_clip_norm, scheduler_warmup_steps: AdamW + cosine.
+        seed: seed of the sampling noise at inference (a fixed seed makes rollouts reproducible).
+    """
+
+    stage: str = "world_model"
+    world_model_path: str | None = None
+    use_world_model: bool = True
+    async_inference: bool = False
+    model_size: str = "tiny"
+    dt_frames: int = 8
+    n_action_steps: int = 8
+    input_cameras: list[str] = field(default_factory=lambda: ["front_left", "front_right", "wrist"])
+    world_model_cameras: list[str] = field(default_factory=lambda: ["front_left", "front_right"])
+    target_cameras: list[str] | None = None
+    calibration_names: list[str] = field(default_factory=list)
+    num_train_timesteps: int = 50
+    num_inference_steps: int = 3
+    init_noise_level: float = 0.5
+    translation_range: float = 0.15
+    rotation_range: float = 0.8
+    guidance_gaf_render: bool = False
+    guidance_mesh: str = "collision"
+    refiner_image_size: int | None = None
+    refiner_x0_source: str = "points"
+    lpips_weight: float = 0.05
+    render_backend: str = "auto"
+    optimizer_lr: float | None = None
+    backbone_lr_scale: float = 0.1
+    optimizer_weight_decay: float = 1e-2
+    optimizer_grad_clip_norm: float = 10.0
+    scheduler_warmup_steps: int = 500
+    seed: int = 0
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.IDENTITY,
+            "ACTION": NormalizationMode.IDENTITY,
+        }
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.stage not in STAGES:
+            raise ValueError(f"policy.stage must be one of {list(STAGES)}, got {self.stage!r}")
+        if self.model_size not in SIZES:
+            raise ValueError(f"policy.model_size must be one of {list(SIZES)}, got {self.model_size!r}")
+        if self.dt_frames < 1 or self.n_action_steps < 1:
+            raise ValueError("policy.dt_frames and policy.n_action_steps must be >= 1")
+        if self.n_action_steps > self.dt_frames:
+            raise ValueError(
+                f"policy.n_action_steps ({self.n_action_steps}) must be <= policy.dt_frames "
+                f"({self.dt_frames}): the init action interpolates GAF's motion over dt_frames"
+            )
+        if len(self.world_model_cameras) < 2:
+            raise ValueError("policy.world_model_cameras needs at least 2 static cameras (GAF is multi-view)")
+        if not self.input_cameras:
+            raise ValueError("policy.input_cameras must name at least one camera")
+        if self.stage == "world_model" and not self.use_world_model:
+            raise ValueError("policy.use_world_model=false only makes sense with policy.stage=refiner")
+        if not 0 < self.init_noise_level <= 1:
+            raise ValueError(f"policy.init_noise_level must be in (0, 1], got {self.init_noise_level}")
+        if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
+            raise ValueError("policy.num_inference_steps must be in [1, policy.num_train_timesteps]")
+        if self.refiner_x0_source not in ("points", "eps"):
+            raise ValueError(
+                f"policy.refiner_x0_source must be 'points' or 'eps', got {self.refiner_x0_source!r}"
+            )
+        if self.guidance_mesh not in ("collision", "visual"):
+            raise ValueError(
+                f"policy.guidance_mesh must be 'collision' or 'visual', got {self.guidance_mesh!r}"
+            )
+
+    # -- LeRobot hooks -------------------------------------------------------------------------------
+    @property
+    def observation_delta_indices(self) -> list[int] | None:
+        return [0, self.dt_frames] if self.stage == "world_model" else None
+
+    @property
+    def action_delta_indices(self) -> list[int] | None:
+        return list(range(self.n_action_steps)) if self.stage == "refiner" else None
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    @property
+    def lr(self) -> float:
+        if self.optimizer_lr is not None:
+            return self.optimizer_lr
+        return 2e-5 if self.stage == "world_model" else 1e-4
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(
+            lr=self.lr, weight_decay=self.optimizer_weight_decay, grad_clip_norm=self.optimizer_grad_clip_norm
+        )
+
+    def get_scheduler_preset(self) -> DiffuserSchedulerConfig:
+        return DiffuserSchedulerConfig(name="cosine", num_warmup_steps=self.scheduler_warmup_steps)
+
+    def used_cameras(self) -> list[str]:
+        """Cameras needed at rollout: the world model's (when used) and the guidance cameras."""
+        cams = list(self.world_model_cameras) if self.use_world_model else []
+        return cams + [c for c in self.input_cameras if c not in cams]
+
+    def validate_features(self) -> None:
+        """Keep only the inputs a rollout needs and check they are all there."""
+        feats = dict(self.input_features or {})
+        missing = [k for k in (STATE_KEY, CALIBRATION_KEY) if k not in feats]
+        cams = self.used_cameras()
+        missing += [IMAGE_PREFIX + c for c in cams if IMAGE_PREFIX + c not in feats]
+        if missing:
+            have = sorted(feats)
+            raise ValueError(
+                f"GAF policy inputs {missing} are missing (have {have}); record them, or change "
+                "--policy.input_cameras / --policy.world_model_cameras to cameras the dataset has"
+            )
+        shapes = {tuple(feats[IMAGE_PREFIX + c].shape) for c in cams}
+        if len(shapes) != 1:
+            raise ValueError(f"GAF needs all its cameras at one image size, got {sorted(shapes)}")
+        keep = {STATE_KEY, CALIBRATION_KEY, *(IMAGE_PREFIX + c for c in cams)}
+        self.input_features = {k: v for k, v in feats.items() if k in keep}
+        if self.output_features and "action" in self.output_features:
+            ft = self.output_features["action"]
+            if ft.type is not FeatureType.ACTION or tuple(ft.shape) != (8,):
+                raise ValueError(f"GAF outputs the 8-d EE command 'action', got shape {tuple(ft.shape)}")
+
+    @property
+    def image_shape(self) -> tuple[int, int, int]:
+        """``(3, H, W)`` of the policy's cameras."""
+        return tuple(self.input_features[IMAGE_PREFIX + self.used_cameras()[0]].shape)  # type: ignore[return-value]

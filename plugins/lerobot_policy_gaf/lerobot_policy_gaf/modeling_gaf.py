@@ -1,0 +1,430 @@
+"""The GAF policy for LeRobot: a thin wrapper around :mod:`gafmodel` (world model, init action, refiner).
+
+Batches (after the pre-processor): training in stage ``world_model`` has every ``observation.*`` key at
+t and t + dt, ``(B, 2, ...)``, with ``<key>_is_pad (B, 2)``; stage ``refiner`` has observations at t
+``(B, ...)`` and ``action (B, S, 8)`` with ``action_is_pad (B, S)``; rollouts give ``(B, ...)`` at t.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import threading
+import time
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import torch
+from lerobot.policies.pretrained import PreTrainedPolicy
+from torch import Tensor
+
+from gafdata.errors import GafDataError
+from gafmodel.config import GafModelConfig
+from gafmodel.geometry import invert_transform, matrix_to_pose, pose_to_matrix
+from gafmodel.gripper import render_gripper
+from gafmodel.init_action import init_action
+from gafmodel.refiner.diffusion import (
+    REFINER_PRESETS,
+    ActionRefiner,
+    RefinerConfig,
+    RefinerInputs,
+    absolute_from_relative,
+    relative_from_absolute,
+)
+from gafmodel.world_model import GaussianActionField, split_pair
+
+from .configuration_gaf import CALIBRATION_KEY, IMAGE_PREFIX, STATE_KEY, GafConfig
+
+log = logging.getLogger(__name__)
+ACTION_KEY = "action"
+
+
+class WorldModelNotFoundError(GafDataError):
+    """``world_model_path`` names no loadable world-model checkpoint."""
+
+
+def calibration_layout(names: list[str]) -> dict[str, tuple[list[int], list[int]]]:
+    """Per camera, the indices of its 9 K and 16 T values in ``observation.calibration``."""
+    out: dict[str, tuple[list[int], list[int]]] = {}
+    idx = {n: i for i, n in enumerate(names)}
+    cams = [n[: -len(".K00")] for n in names if n.endswith(".K00")]
+    for cam in cams:
+        try:
+            k = [idx[f"{cam}.K{r}{c}"] for r in range(3) for c in range(3)]
+            t = [idx[f"{cam}.T{r}{c}"] for r in range(4) for c in range(4)]
+        except KeyError as e:
+            raise GafDataError(
+                f"observation.calibration: camera {cam!r} lacks element {e.args[0]!r}; "
+                "re-convert the dataset with gafdata"
+            ) from None
+        out[cam] = (k, t)
+    return out
+
+
+def _resolve_checkpoint(path: str) -> Path:
+    """A local folder holding ``model.safetensors`` + ``config.json`` for ``path`` (folder or Hub repo id)."""
+    p = Path(path)
+    for cand in (p, p / "pretrained_model"):
+        if (cand / "model.safetensors").is_file() and (cand / "config.json").is_file():
+            return cand
+    if p.exists():
+        raise WorldModelNotFoundError(
+            f"policy.world_model_path={path}: no model.safetensors + config.json there; point it at a "
+            "world-model stage checkpoint folder (.../checkpoints/last/pretrained_model)"
+        )
+    try:
+        from huggingface_hub import snapshot_download
+
+        return Path(snapshot_download(repo_id=path, allow_patterns=["model.safetensors", "config.json"]))
+    except Exception as e:  # any Hub/network failure becomes one clear line
+        raise WorldModelNotFoundError(
+            f"policy.world_model_path={path}: not a local checkpoint and the Hub repo could not be fetched "
+            f"({type(e).__name__}); train stage world_model first or download the checkpoint"
+        ) from None
+
+
+class GafPolicy(PreTrainedPolicy):
+    """GAF as a LeRobot policy (see :class:`GafConfig` for stages and ablations)."""
+
+    config_class = GafConfig
+    name = "gaf"
+    _loading_pretrained = threading.local()
+
+    def __init__(self, config: GafConfig, dataset_stats: Any = None, dataset_meta: Any = None, **kwargs: Any):
+        super().__init__(config)
+        if not config.calibration_names and dataset_meta is not None:
+            ft = dataset_meta.features.get(CALIBRATION_KEY, {})
+            config.calibration_names = list(ft.get("names") or [])
+        config.validate_features()
+        self.config: GafConfig = config
+        self._layout = calibration_layout(config.calibration_names) if config.calibration_names else {}
+        size = config.model_size
+        self.gaf: GaussianActionField | None = None
+        if config.use_world_model:
+            self.gaf = GaussianActionField(GafModelConfig.preset(size))
+        self.refiner: ActionRefiner | None = None
+        if config.stage == "refiner":
+            _, H, W = config.image_shape
+            side = config.refiner_image_size or REFINER_PRESETS[size]["image_size"][0]
+            self.refiner = ActionRefiner(
+                RefinerConfig.preset(
+                    size,
+                    image_size=(min(side, H), min(side, W)),
+                    n_cameras=len(config.input_cameras),
+                    horizon=config.n_action_steps,
+                    gaf_channels=config.guidance_gaf_render and config.use_world_model,
+                    translation_range=config.translation_range,
+                    rotation_range=config.rotation_range,
+                    num_train_timesteps=config.num_train_timesteps,
+                    num_inference_steps=config.num_inference_steps,
+                    init_noise_level=config.init_noise_level,
+                    mesh=config.guidance_mesh,
+                    x0_source=config.refiner_x0_source,
+                )
+            )
+            if self.gaf is not None:
+                if not getattr(self._loading_pretrained, "active", False):
+                    self._load_world_model()
+                self.gaf.requires_grad_(False)
+        self._loss_fn: Any = None
+        self._generator = torch.Generator()
+        self._executor: ThreadPoolExecutor | None = None
+        self.reset()
+
+    # -- loading -------------------------------------------------------------------------------------
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, **kwargs: Any) -> GafPolicy:  # type: ignore[override]
+        """Load a checkpoint; a refiner checkpoint carries its frozen GAF, so world_model_path is not read."""
+        cls._loading_pretrained.active = True
+        try:
+            return super().from_pretrained(pretrained_name_or_path, **kwargs)  # type: ignore[return-value]
+        finally:
+            cls._loading_pretrained.active = False
+
+    def _load_world_model(self) -> None:
+        path = self.config.world_model_path
+        if not path:
+            raise WorldModelNotFoundError(
+                "policy.stage=refiner needs --policy.world_model_path=<world-model checkpoint or repo id> "
+                "(or --policy.use_world_model=false for the without-GAF ablation)"
+            )
+        from safetensors.torch import load_file
+
+        ckpt = _resolve_checkpoint(path)
+        cfg = json.loads((ckpt / "config.json").read_text())
+        if cfg.get("type") != "gaf":
+            raise WorldModelNotFoundError(f"policy.world_model_path={path}: config.json is not a GAF policy")
+        if cfg.get("model_size") != self.config.model_size:
+            raise WorldModelNotFoundError(
+                f"policy.world_model_path={path}: world model size {cfg.get('model_size')!r} != "
+                f"policy.model_size {self.config.model_size!r}; "
+                f"pass --policy.model_size={cfg.get('model_size')}"
+            )
+        state = load_file(str(ckpt / "model.safetensors"))
+        sub = {k[len("gaf.") :]: v for k, v in state.items() if k.startswith("gaf.")}
+        if not sub:
+            raise WorldModelNotFoundError(
+                f"policy.world_model_path={path}: the checkpoint holds no GAF weights"
+            )
+        assert self.gaf is not None
+        own = self.gaf.state_dict()
+        missing = sorted(set(own) - set(sub))
+        unexpected = sorted(set(sub) - set(own))
+        bad_shape = sorted(k for k in set(own) & set(sub) if own[k].shape != sub[k].shape)
+        if missing or unexpected or bad_shape:
+            raise WorldModelNotFoundError(
+                f"policy.world_model_path={path}: its GAF weights do not fit this GAF (missing "
+                f"{missing[:3]}, unexpected {unexpected[:3]}, shape mismatch {bad_shape[:3]}); retrain stage "
+                "world_model with this version of gaf"
+            )
+        self.gaf.load_state_dict(sub, strict=True)
+        log.info("GAF world model loaded from %s", ckpt)
+
+    # -- LeRobot API ---------------------------------------------------------------------------------
+    def get_optim_params(self) -> Any:
+        if self.config.stage == "world_model":
+            assert self.gaf is not None
+            return self.gaf.param_groups(self.config.lr, self.config.backbone_lr_scale)
+        assert self.refiner is not None
+        return self.refiner.parameters()
+
+    def train(self, mode: bool = True) -> GafPolicy:
+        super().train(mode)
+        if self.config.stage == "refiner" and self.gaf is not None:
+            self.gaf.eval()  # frozen
+        return self
+
+    def reset(self) -> None:
+        """Clear the action queue (and any pending background prediction). Call on env.reset()."""
+        pending = getattr(self, "_pending", None)
+        if pending is not None:
+            pending.result()  # let the background prediction finish before the generator is reseeded
+        self._queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
+        self._pending: Future[Tensor] | None = None
+        self._pending_step = 0
+        self._step = 0
+        self._generator.manual_seed(self.config.seed)
+
+    # -- batch parsing -------------------------------------------------------------------------------
+    def _camera_tensors(self, batch: dict[str, Tensor], cams: list[str]) -> tuple[Tensor, Tensor, Tensor]:
+        """``images (*, C, 3, H, W)``, ``K (*, C, 3, 3)``, ``T_cam_from_world (*, C, 4, 4)`` for ``cams``."""
+        if not self._layout:
+            raise GafDataError("observation.calibration has no element names; set policy.calibration_names")
+        missing = [c for c in cams if c not in self._layout or IMAGE_PREFIX + c not in batch]
+        if missing:
+            raise GafDataError(
+                f"cameras {missing}: no image or calibration in the batch "
+                f"(calibration has {sorted(self._layout)})"
+            )
+        calib = batch[CALIBRATION_KEY].float()
+        if calib.shape[-1] != len(self.config.calibration_names):
+            raise GafDataError(
+                f"observation.calibration has {calib.shape[-1]} values but the policy expects "
+                f"{len(self.config.calibration_names)} (cameras {list(self._layout)}); give it the dataset's "
+                "cameras in the dataset's order (gaf_pybullet: --env.cameras=all --env.n_novel=<dataset's>)"
+            )
+        images = torch.stack([batch[IMAGE_PREFIX + c].float() for c in cams], dim=-4)
+        if calib.dim() < images.dim() - 3:  # LeRobot's batching step leaves unknown 1-D keys unbatched
+            calib = calib.expand(*images.shape[:-4], calib.shape[-1])
+        K = torch.stack([calib[..., self._layout[c][0]].unflatten(-1, (3, 3)) for c in cams], dim=-3)
+        T = torch.stack([calib[..., self._layout[c][1]].unflatten(-1, (4, 4)) for c in cams], dim=-3)
+        return images, K, T
+
+    @staticmethod
+    def _ee(state: Tensor) -> tuple[Tensor, Tensor]:
+        """``T_world_from_ee (*, 4, 4)`` and opening ``(*)`` from 8-d states."""
+        return pose_to_matrix(state[..., :3].float(), state[..., 3:7].float()), state[..., 7].float().clamp(
+            0, 1
+        )
+
+    # -- training ------------------------------------------------------------------------------------
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Any]]:
+        if self.config.stage == "world_model":
+            return self._forward_world_model(batch)
+        return self._forward_refiner(batch)
+
+    def _forward_world_model(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Any]]:
+        from gafmodel.losses import GafLoss
+        from gafmodel.world_model import render_targets
+
+        assert self.gaf is not None
+        cfg = self.config
+        all_cams = [c for c in self._layout if IMAGE_PREFIX + c in batch]
+        images, K, T = self._camera_tensors(batch, all_cams)
+        if images.dim() != 6 or images.shape[1] != 2:
+            raise GafDataError(
+                f"stage world_model needs observations at t and t+dt (B, 2, ...); got "
+                f"{tuple(images.shape)}: is policy.observation_delta_indices in use?"
+            )
+        pair = split_pair(
+            {"images": images, "K": K, "T_cam_from_world": T},
+            all_cams,
+            cfg.world_model_cameras,
+            cfg.target_cameras,
+        )
+        g = self.gaf(pair.inputs, pair.K_inputs)
+        rendered, _ = render_targets(g, pair, backend=cfg.render_backend)
+        pad = batch.get(IMAGE_PREFIX + cfg.world_model_cameras[0] + "_is_pad")
+        future_ok = (~pad[:, 1].bool()) if pad is not None else torch.ones(images.shape[0], dtype=torch.bool)
+        future_ok = future_ok.to(rendered.device)
+        # Padded futures (past the episode's end) contribute nothing: their render is replaced by the target.
+        fut = torch.where(future_ok[:, None, None, None, None], rendered[:, 1], pair.targets[:, 1])
+        rendered = torch.stack([rendered[:, 0], fut], dim=1)
+        if self._loss_fn is None:
+            self._loss_fn = GafLoss(lpips_weight=cfg.lpips_weight)
+        out = self._loss_fn(rendered, pair.targets, g.means)
+        info = {k: float(v) for k, v in out.items() if k != "loss"}
+        info["future_valid_fraction"] = float(future_ok.float().mean())
+        return out["loss"], info
+
+    def _refiner_inputs(self, batch: dict[str, Tensor]) -> RefinerInputs:
+        """Refiner inputs at t: the guidance cameras and the current EE pose and opening."""
+        images, K, T = self._camera_tensors(batch, list(self.config.input_cameras))
+        T_world_from_ee, opening = self._ee(batch[STATE_KEY])
+        return RefinerInputs(images, K, T, T_world_from_ee, opening)
+
+    def _forward_refiner(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Any]]:
+        assert self.refiner is not None
+        inp = self._refiner_inputs(batch)
+        if inp.images.dim() != 5:
+            raise GafDataError(
+                f"stage refiner takes observations at t only, got images {tuple(inp.images.shape)}"
+            )
+        if self.config.guidance_gaf_render and self.gaf is not None:
+            with torch.no_grad():
+                inp.gaf_renders = self._gaf_renders(batch, inp)
+        action = batch[ACTION_KEY].float()
+        if action.dim() != 3:
+            raise GafDataError(f"stage refiner needs action chunks (B, S, 8), got {tuple(action.shape)}")
+        T_world_from_target = pose_to_matrix(action[..., :3], action[..., 3:7])
+        T_rel = relative_from_absolute(inp.T_world_from_ee, T_world_from_target)
+        pad = batch.get(ACTION_KEY + "_is_pad")
+        valid = None if pad is None else ~pad.bool()
+        out = self.refiner.loss(inp, T_rel, action[..., 7], valid)
+        return out["loss"], {k: float(v) for k, v in out.items() if k != "loss"}
+
+    # -- inference -----------------------------------------------------------------------------------
+    def _gaussians(self, batch: dict[str, Tensor]) -> tuple[Any, Tensor, Tensor, Tensor]:
+        """GAF on the world-model cameras: Gaussians, their K, T_cam_from_world and images."""
+        assert self.gaf is not None
+        images, K, T = self._camera_tensors(batch, list(self.config.world_model_cameras))
+        return self.gaf(images, K), K, T, images
+
+    def _gaf_renders(self, batch: dict[str, Tensor], inp: RefinerInputs, gauss: Any = None) -> Tensor:
+        """GAF's future scene rendered into the guidance cameras, ``(B, C, 3, H, W)``.
+
+        ``gauss``: the output of :meth:`_gaussians` when already computed for this batch.
+        """
+        g, _, T_wm, _ = gauss if gauss is not None else self._gaussians(batch)
+        T_cam_from_cam0 = inp.T_cam_from_world @ invert_transform(T_wm[:, 0])[:, None]
+        H, W = inp.images.shape[-2:]
+        rgb, _, _ = g.future().render(inp.K, T_cam_from_cam0, H, W, backend=self.config.render_backend)
+        return rgb.permute(0, 1, 4, 2, 3).clamp(0, 1)
+
+    def _init_action(self, g: Any, K: Tensor, T: Tensor, T_world_from_ee: Tensor, opening: Tensor) -> Tensor:
+        """GAF's init action, ``(B, n_action_steps, 4, 4)`` world-frame targets (hold still if unseen)."""
+        B = K.shape[0]
+        T_cam_from_ee = T @ T_world_from_ee[:, None]
+        mask = render_gripper(T_cam_from_ee, K, g.width, g.height, opening).mask
+        steps = self.config.dt_frames
+        out = T_world_from_ee[:, None].expand(B, steps, 4, 4).clone()
+        seen = mask.flatten(1).sum(-1) >= 3
+        if bool(seen.any()):
+            idx = seen.nonzero()[:, 0]
+            T_world_from_cam0 = invert_transform(T[:, 0])
+            init = init_action(_take(g, idx), mask[idx], T_world_from_ee[idx], T_world_from_cam0[idx], steps)
+            out[idx] = init.to(out.dtype)
+        if not bool(seen.all()):
+            log.warning(
+                "GAF init action: gripper not in the world-model views for %d of %d samples; holding pose",
+                int((~seen).sum()),
+                B,
+            )
+        return out[:, : self.config.n_action_steps]
+
+    @torch.no_grad()
+    def predict_action_chunk(
+        self, batch: dict[str, Tensor], timings: dict[str, float] | None = None, **kwargs: Any
+    ) -> Tensor:
+        """One chunk of absolute 8-d EE commands ``(B, n_action_steps, 8)`` from observations at t.
+
+        ``timings`` (optional) receives seconds spent in ``gaf``, ``init_action``, ``guidance`` and
+        ``denoise``.
+        """
+        cfg = self.config
+        tm = timings if timings is not None else {}
+        state = batch[STATE_KEY]
+        if state.dim() == 3:  # (B, T, 8) windows: keep the current frame
+            batch = {
+                k: (v[:, 0] if isinstance(v, Tensor) and v.dim() > 1 and k.startswith("observation.") else v)
+                for k, v in batch.items()
+            }
+            state = batch[STATE_KEY]
+        T_world_from_ee, opening = self._ee(state)
+        B, S = state.shape[0], cfg.n_action_steps
+        T_init, gauss = None, None
+        if self.gaf is not None:
+            t0 = time.perf_counter()
+            gauss = self._gaussians(batch)
+            g, K, T, _ = gauss
+            tm["gaf"] = tm.get("gaf", 0.0) + time.perf_counter() - t0
+            t0 = time.perf_counter()
+            T_init = self._init_action(g, K, T, T_world_from_ee, opening)
+            tm["init_action"] = tm.get("init_action", 0.0) + time.perf_counter() - t0
+        if self.refiner is None:
+            assert T_init is not None
+            T_target, grip = T_init, opening[:, None].expand(B, S)
+        else:
+            inp = self._refiner_inputs(batch)
+            if cfg.guidance_gaf_render and self.gaf is not None:
+                inp.gaf_renders = self._gaf_renders(batch, inp, gauss)
+            T_rel_init = None if T_init is None else relative_from_absolute(T_world_from_ee, T_init)
+            T_rel, grip = self.refiner.sample(inp, T_rel_init, generator=self._generator, timings=tm)
+            T_target = absolute_from_relative(T_world_from_ee, T_rel)
+        pos, quat = matrix_to_pose(T_target)
+        return torch.cat([pos, quat, grip[..., None].to(pos.dtype)], dim=-1).float()
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        """The next action ``(B, 8)``: chunks are predicted ``n_action_steps`` at a time and queued.
+
+        With ``async_inference`` the next chunk is predicted in a background thread from the observation
+        at mid-chunk; when it is needed, the actions for the steps already executed since that
+        observation are skipped.
+        """
+        if not self.config.async_inference:
+            if not self._queue:
+                chunk = self.predict_action_chunk(batch)
+                self._queue.extend(chunk.transpose(0, 1))
+            return self._queue.popleft()
+        self._step += 1
+        if not self._queue and self._pending is None:
+            self._queue.extend(self.predict_action_chunk(batch).transpose(0, 1))
+        if self._pending is None and len(self._queue) <= max(1, self.config.n_action_steps // 2):
+            snapshot = {k: (v.clone() if isinstance(v, Tensor) else v) for k, v in batch.items()}
+            if self._executor is None:
+                self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gaf-predict")
+            self._pending = self._executor.submit(self.predict_action_chunk, snapshot)
+            self._pending_step = self._step
+        if not self._queue:
+            assert self._pending is not None
+            chunk = self._pending.result()
+            self._pending = None
+            elapsed = min(self._step - self._pending_step, chunk.shape[1] - 1)
+            self._queue.extend(chunk[:, elapsed:].transpose(0, 1))
+        return self._queue.popleft()
+
+
+def _take(g: Any, idx: Tensor) -> Any:
+    """The Gaussians of batch elements ``idx``."""
+    return dataclasses.replace(
+        g,
+        **{
+            f.name: getattr(g, f.name)[idx]
+            for f in dataclasses.fields(g)
+            if isinstance(getattr(g, f.name), Tensor)
+        },
+    )

@@ -1,0 +1,104 @@
+"""End to end: `gafdata sim` -> `gafdata convert` -> `lerobot-train` (both stages) -> `lerobot-eval`.
+
+Smallest sizes (tiny model, 32x32 images, 2 training steps per stage, one 8-step rollout). The child
+processes run with one OpenMP thread: on a shared 2-core machine that is several times faster than two.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BIN = Path(sys.executable).parent
+pytestmark = pytest.mark.slow
+
+
+def _run(args: list[str], cwd: Path) -> str:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+    proc = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+    if proc.returncode != 0:
+        raise AssertionError(
+            f"{' '.join(args[:3])} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
+        )
+    return proc.stdout + proc.stderr
+
+
+def _train(ds: Path, out: Path, stage: str, extra: list[str]) -> Path:
+    _run(
+        [
+            str(BIN / "lerobot-train"),
+            "--policy.type=gaf",
+            f"--policy.stage={stage}",
+            "--policy.model_size=tiny",
+            "--policy.lpips_weight=0",
+            "--policy.n_action_steps=8",
+            "--policy.scheduler_warmup_steps=1",
+            "--dataset.repo_id=local/push_button",
+            f"--dataset.root={ds}",
+            "--policy.device=cpu",
+            "--steps=2",
+            "--batch_size=2",
+            f"--output_dir={out}",
+            "--policy.push_to_hub=false",
+            "--save_freq=2",
+            "--log_freq=1",
+            "--num_workers=0",
+            "--wandb.enable=false",
+            *extra,
+        ],
+        ds.parent,
+    )
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    assert (ckpt / "model.safetensors").is_file() and (ckpt / "config.json").is_file()
+    assert json.loads((ckpt / "config.json").read_text())["stage"] == stage
+    return ckpt
+
+
+def test_sim_convert_train_both_stages_and_eval(tmp_path):
+    demos, ds = tmp_path / "demos", tmp_path / "ds"
+    _run(
+        [
+            str(BIN / "gafdata"),
+            "sim",
+            "--task",
+            "push_button",
+            "--episodes",
+            "2",
+            "--out",
+            str(demos),
+            "--size",
+            "32x32",
+            "--novel",
+            "1",
+        ],
+        tmp_path,
+    )
+    _run([str(BIN / "gafdata"), "convert", str(demos), "--out", str(ds)], tmp_path)
+    wm = _train(ds, tmp_path / "wm", "world_model", [])
+    ref = _train(ds, tmp_path / "ref", "refiner", [f"--policy.world_model_path={wm}"])
+    out = tmp_path / "eval"
+    _run(
+        [
+            str(BIN / "lerobot-eval"),
+            f"--policy.path={ref}",
+            "--env.type=gaf_pybullet",
+            "--env.task=push_button",
+            "--env.observation_width=32",
+            "--env.observation_height=32",
+            "--env.n_novel=1",
+            "--env.episode_length=8",
+            "--eval.n_episodes=1",
+            "--eval.batch_size=1",
+            "--policy.device=cpu",
+            f"--output_dir={out}",
+        ],
+        tmp_path,
+    )
+    info = json.loads((out / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 1
+    assert 0.0 <= info["overall"]["pc_success"] <= 100.0

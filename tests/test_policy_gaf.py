@@ -1,0 +1,205 @@
+"""Tests of the LeRobot GAF policy plugin on synthetic batches (no dataset, no simulator)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+import _gaf_synthetic as syn
+from lerobot_policy_gaf import GafConfig, GafPolicy, make_gaf_pre_post_processors
+from lerobot_policy_gaf.modeling_gaf import WorldModelNotFoundError, calibration_layout
+
+SIZE = 32
+
+
+def _config(**kw) -> GafConfig:
+    inp, out, names = syn.features(SIZE)
+    base = dict(
+        input_features=inp,
+        output_features=out,
+        calibration_names=names,
+        device="cpu",
+        lpips_weight=0.0,
+        n_action_steps=4,
+        dt_frames=4,
+    )
+    return GafConfig(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def world_model_dir(tmp_path_factory) -> Path:
+    torch.manual_seed(0)
+    policy = GafPolicy(_config(stage="world_model"))
+    out = tmp_path_factory.mktemp("gaf") / "wm"
+    policy.save_pretrained(out)
+    return out
+
+
+def test_config_registered_and_validated():
+    from lerobot.configs.policies import PreTrainedConfig
+
+    assert PreTrainedConfig.get_choice_class("gaf") is GafConfig
+    cfg = _config(stage="world_model")
+    assert cfg.observation_delta_indices == [0, 4] and cfg.action_delta_indices is None
+    cfg_r = _config(stage="refiner", use_world_model=False)
+    assert cfg_r.observation_delta_indices is None and cfg_r.action_delta_indices == [0, 1, 2, 3]
+    with pytest.raises(ValueError, match=r"policy\.stage"):
+        _config(stage="both")
+    with pytest.raises(ValueError, match="n_action_steps"):
+        _config(n_action_steps=9, dt_frames=8)
+    policy = GafPolicy(_config(stage="world_model"))
+    # dataset-only features (masks, extra cameras) are dropped from the rollout inputs
+    assert "masks.front_left" not in policy.config.input_features
+    assert "observation.images.novel_0" not in policy.config.input_features
+    with pytest.raises(ValueError, match="input_cameras"):
+        GafPolicy(_config(stage="world_model", input_cameras=["top"]))
+
+
+def test_calibration_layout_selects_cameras_by_name():
+    names = syn.features(SIZE)[2]
+    lay = calibration_layout(names)
+    assert list(lay) == syn.CAMERAS
+    k, t = lay["wrist"]
+    assert names[k[0]] == "wrist.K00" and names[t[-1]] == "wrist.T33"
+
+
+def test_world_model_stage_trains_and_masks_padded_futures():
+    torch.manual_seed(0)
+    policy = GafPolicy(_config(stage="world_model"))
+    b = syn.batch(2, SIZE, time_steps=2)
+    for c in syn.CAMERAS:
+        b[f"observation.images.{c}_is_pad"][1, 1] = True
+    loss, info = policy.forward(b)
+    assert torch.isfinite(loss) and info["future_valid_fraction"] == 0.5
+    loss.backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.gaf.parameters())
+    # the padded future of sample 1 does not change the loss
+    b2 = {k: v.clone() for k, v in b.items()}
+    for c in syn.CAMERAS:
+        b2[f"observation.images.{c}"][1, 1] = 1.0 - b2[f"observation.images.{c}"][1, 1]
+    policy.eval()
+    with torch.no_grad():
+        assert torch.allclose(policy.forward(b)[0], policy.forward(b2)[0])
+    with pytest.raises(Exception, match="t and t\\+dt"):
+        policy.forward(syn.batch(2, SIZE))
+
+
+def test_world_model_stage_executes_the_init_action_from_a_queue(monkeypatch):
+    torch.manual_seed(0)
+    policy = GafPolicy(_config(stage="world_model")).eval()
+    calls = []
+    real = policy.predict_action_chunk
+    monkeypatch.setattr(policy, "predict_action_chunk", lambda b, **k: calls.append(1) or real(b, **k))
+    obs = syn.batch(3, SIZE)
+    actions = [policy.select_action(obs) for _ in range(8)]
+    assert len(calls) == 2 and all(a.shape == (3, 8) for a in actions)
+    chunk = real(obs)
+    assert chunk.shape == (3, 4, 8)
+    assert torch.allclose(chunk[..., 3:7].norm(dim=-1), torch.ones(3, 4), atol=1e-4)
+    # gripper stays at the current opening; positions stay near the current EE (an untrained GAF moves little)
+    assert torch.allclose(chunk[..., 7], obs["observation.state"][:, None, 7].expand(3, 4))
+    assert (chunk[..., :3] - obs["observation.state"][:, None, :3]).norm(dim=-1).max() < 0.5
+
+
+def test_refiner_stage_needs_a_world_model(tmp_path):
+    with pytest.raises(WorldModelNotFoundError, match="world_model_path"):
+        GafPolicy(_config(stage="refiner"))
+    with pytest.raises(WorldModelNotFoundError, match=r"no model\.safetensors"):
+        GafPolicy(_config(stage="refiner", world_model_path=str(tmp_path)))
+    # a checkpoint of another GAF size (or version) is refused with the reason
+    wm = GafPolicy(_config(stage="world_model"))
+    from safetensors.torch import save_file
+
+    state = {k: v for k, v in wm.state_dict().items() if not k.endswith("proj.bias")}
+    (tmp_path / "other").mkdir()
+    save_file(state, str(tmp_path / "other" / "model.safetensors"))
+    wm.config._save_pretrained(tmp_path / "other")
+    with pytest.raises(WorldModelNotFoundError, match="do not fit"):
+        GafPolicy(_config(stage="refiner", world_model_path=str(tmp_path / "other")))
+
+
+def test_refiner_stage_freezes_the_loaded_world_model(world_model_dir):
+    wm = GafPolicy.from_pretrained(world_model_dir)
+    policy = GafPolicy(_config(stage="refiner", world_model_path=str(world_model_dir)))
+    for (n, a), (_, b) in zip(wm.gaf.state_dict().items(), policy.gaf.state_dict().items(), strict=True):
+        assert torch.equal(a, b), n
+    assert all(not p.requires_grad for p in policy.gaf.parameters())
+    params = list(policy.get_optim_params())
+    assert params and all(p.requires_grad for p in params)
+    policy.train()
+    assert not policy.gaf.training
+    loss, info = policy.forward(syn.batch(2, SIZE, chunk=4))
+    assert torch.isfinite(loss) and {"loss_D", "loss_eps", "loss_g"} <= set(info)
+    loss.backward()
+    assert all(p.grad is None for p in policy.gaf.parameters())
+
+
+@pytest.mark.parametrize("use_world_model", [True, False])
+def test_round_trip_gives_identical_actions(world_model_dir, tmp_path, use_world_model):
+    torch.manual_seed(1)
+    kw = dict(stage="refiner", use_world_model=use_world_model)
+    if use_world_model:
+        kw["world_model_path"] = str(world_model_dir)
+    policy = GafPolicy(_config(**kw)).eval()
+    assert (policy.gaf is not None) == use_world_model
+    obs = syn.batch(2, SIZE, seed=3)
+    policy.reset()
+    a = torch.stack([policy.select_action(obs) for _ in range(4)], 1)
+    policy.save_pretrained(tmp_path / "ckpt")
+    # the world model's checkpoint is no longer needed: the refiner checkpoint carries the frozen GAF
+    loaded = GafPolicy.from_pretrained(tmp_path / "ckpt")
+    assert loaded.config.stage == "refiner" and loaded.config.use_world_model == use_world_model
+    loaded.reset()
+    b = torch.stack([loaded.select_action(obs) for _ in range(4)], 1)
+    assert a.shape == (2, 4, 8)
+    assert torch.equal(a, b)
+
+
+def test_async_inference_runs_the_next_chunk_in_the_background(world_model_dir):
+    policy = GafPolicy(_config(stage="refiner", world_model_path=str(world_model_dir), async_inference=True))
+    policy.eval()
+    obs = syn.batch(1, SIZE)
+    acts = [policy.select_action(obs) for _ in range(10)]
+    assert all(a.shape == (1, 8) and torch.isfinite(a).all() for a in acts)
+    assert policy._executor is not None
+    policy.reset()
+    assert policy._pending is None and not policy._queue
+
+
+def test_processor_keeps_standard_names_and_passes_calibration_through():
+    cfg = _config(stage="world_model")
+    GafPolicy(cfg)
+    pre, post = make_gaf_pre_post_processors(cfg)
+    names = [type(s).__name__ for s in pre.steps]
+    assert names == [
+        "RenameObservationsProcessorStep",
+        "AddBatchDimensionProcessorStep",
+        "DeviceProcessorStep",
+        "NormalizerProcessorStep",
+    ]
+    assert "observation.calibration" not in pre.steps[-1].features
+    obs = syn.batch(1, SIZE)
+    obs = {k: v[0] for k, v in obs.items()}
+    out = pre(obs)
+    assert torch.equal(out["observation.calibration"].reshape(-1), obs["observation.calibration"])
+    assert torch.equal(out["observation.images.wrist"][0], obs["observation.images.wrist"])
+    act = torch.rand(1, 8)
+    assert torch.equal(post(act), act)
+    # the policy accepts the processed (partly unbatched) observation
+    policy = GafPolicy(cfg).eval()
+    assert policy.select_action(out).shape == (1, 8)
+
+
+def test_gaf_renders_can_join_the_guidance(world_model_dir):
+    policy = GafPolicy(
+        _config(stage="refiner", world_model_path=str(world_model_dir), guidance_gaf_render=True)
+    )
+    assert policy.refiner.net.embed.in_channels == 10  # guidance RGB, mask, candidate points, GAF render
+    loss, _ = policy.forward(syn.batch(2, SIZE, chunk=4))
+    assert torch.isfinite(loss)
+    chunk = policy.eval().predict_action_chunk(syn.batch(1, SIZE))
+    assert chunk.shape == (1, 4, 8) and torch.isfinite(chunk).all()
