@@ -1,0 +1,337 @@
+"""The Gaussian Action Field world model: images at t -> current and future 3D Gaussians.
+
+``GaussianActionField(config)(images (B, V, 3, H, W) in [0, 1], K (B, V, 3, 3)) -> Gaussians``, one
+Gaussian per input pixel, flattened as ``n = v * H * W + y * W + x``, everything in the first input
+camera's frame (OpenCV axes, metres). The network never sees extrinsics (pose-free, as in the paper).
+
+Translation scale: predictions are metric (no normalisation by the context baseline, unlike the
+paper's NoPoSplat-based release). Our datasets carry metric extrinsics, MASt3R's metric checkpoint
+predicts metric point maps, and the init action needs metres. Training places the targets with the
+dataset's true extrinsics: Gaussians go from camera 1's frame to the world with
+``T_world_from_cam = inv(T_cam_from_world[camera 1])`` (see :func:`render_targets`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from gafmodel.backbone import Backbone
+from gafmodel.config import GafModelConfig
+from gafmodel.geometry import (
+    invert_transform,
+    matrix_to_quat,
+    quat_multiply,
+    rotate_vectors,
+    transform_points,
+)
+from gafmodel.heads import GaussianHeads
+
+# Real spherical-harmonics basis constants, degrees 1..3 (degree 0 is the DC logit itself).
+_SH_C1 = 0.4886025119029199
+_SH_C2 = (
+    1.0925484305920792,
+    -1.0925484305920792,
+    0.31539156525252005,
+    -1.0925484305920792,
+    0.5462742152960396,
+)
+_SH_C3 = (
+    -0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154,
+    -0.4570457994644658, 1.445305721320277, -0.5900435899266435,
+)  # fmt: skip
+
+
+def sh_basis(degree: int, dirs: Tensor) -> Tensor:
+    """Real SH basis ``(..., (degree+1)^2)`` at unit directions ``(..., 3)``; entry 0 is 1 (DC logit)."""
+    x, y, z = dirs.unbind(-1)
+    out = [torch.ones_like(x)]
+    if degree >= 1:
+        out += [-_SH_C1 * y, _SH_C1 * z, -_SH_C1 * x]
+    if degree >= 2:
+        xx, yy, zz, xy, yz, xz = x * x, y * y, z * z, x * y, y * z, x * z
+        out += [
+            _SH_C2[0] * xy, _SH_C2[1] * yz, _SH_C2[2] * (2 * zz - xx - yy), _SH_C2[3] * xz,
+            _SH_C2[4] * (xx - yy),
+        ]  # fmt: skip
+    if degree >= 3:
+        out += [
+            _SH_C3[0] * y * (3 * xx - yy), _SH_C3[1] * xy * z, _SH_C3[2] * y * (4 * zz - xx - yy),
+            _SH_C3[3] * z * (2 * zz - 3 * xx - 3 * yy), _SH_C3[4] * x * (4 * zz - xx - yy),
+            _SH_C3[5] * z * (xx - yy), _SH_C3[6] * x * (xx - 3 * yy),
+        ]  # fmt: skip
+    return torch.stack(out, dim=-1)
+
+
+@dataclass
+class Gaussians:
+    """A batch of 3D Gaussians in one frame (by default the first input camera's).
+
+    Attributes (B batch, N = V * H * W Gaussians, index ``n = v * H * W + y * W + x``):
+        means: ``(B, N, 3)`` centres (m). delta_means: ``(B, N, 3)`` motion to t + dt (m).
+        quats: ``(B, N, 4)`` unit rotations, x, y, z, w. scales: ``(B, N, 3)`` std devs (m).
+        opacities: ``(B, N)`` in [0, 1]. colors: ``(B, N, 3)`` RGB in [0, 1] (the DC colour).
+        sh: ``(B, N, 3, (d+1)^2)`` colour logits per SH coefficient, or None for view-independent colour.
+        n_views, height, width: the input layout behind the flat index.
+    """
+
+    means: Tensor
+    delta_means: Tensor
+    quats: Tensor
+    scales: Tensor
+    opacities: Tensor
+    colors: Tensor
+    sh: Tensor | None = None
+    n_views: int = 1
+    height: int = 0
+    width: int = 0
+
+    @property
+    def batch_size(self) -> int:
+        return self.means.shape[0]
+
+    @property
+    def num_gaussians(self) -> int:
+        return self.means.shape[1]
+
+    def future(self) -> Gaussians:
+        """The future Gaussians ``{mu + delta_mu, f}`` (same appearance; their own motion is zero)."""
+        return dataclasses.replace(
+            self, means=self.means + self.delta_means, delta_means=torch.zeros_like(self.delta_means)
+        )
+
+    def transform(self, T_new_from_old: Tensor) -> Gaussians:
+        """The same Gaussians expressed in another frame, ``T_new_from_old (B, 4, 4)``.
+
+        Means are mapped as points, motions as vectors, orientations are pre-multiplied by the rotation.
+        """
+        T = T_new_from_old.to(self.means.dtype)
+        q = matrix_to_quat(T[:, :3, :3])[:, None]  # (B, 1, 4)
+        return dataclasses.replace(
+            self,
+            means=transform_points(T, self.means),
+            delta_means=rotate_vectors(T, self.delta_means),
+            quats=quat_multiply(q.expand_as(self.quats), self.quats),
+        )
+
+    def to_world(self, T_cam_from_world_first: Tensor) -> Gaussians:
+        """From the first input camera's frame to the world, given its ``T_cam_from_world (B, 4, 4)``."""
+        return self.transform(invert_transform(T_cam_from_world_first.to(self.means.dtype)))
+
+    def view_colors(self, cam_centres: Tensor) -> Tensor:
+        """Colours ``(B, C, N, 3)`` seen from camera centres ``(B, C, 3)`` in this frame (SH evaluated)."""
+        if self.sh is None:
+            return self.colors[:, None].expand(-1, cam_centres.shape[1], -1, -1)
+        d = self.means[:, None] - cam_centres[:, :, None]  # (B, C, N, 3)
+        d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+        degree = round(self.sh.shape[-1] ** 0.5) - 1
+        basis = sh_basis(degree, d)  # (B, C, N, K)
+        return torch.sigmoid(torch.einsum("bnck,bmnk->bmnc", self.sh, basis))
+
+    def render(
+        self,
+        K: Tensor,
+        T_cam_from_frame: Tensor,
+        height: int,
+        width: int,
+        background: Tensor | None = None,
+        backend: str = "auto",
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """Render into cameras ``K (B, C, 3, 3)``, ``T_cam_from_frame (B, C, 4, 4)`` (from this frame).
+
+        Returns ``rgb (B, C, H, W, 3)``, ``alpha (B, C, H, W)``, ``depth (B, C, H, W)``.
+        """
+        from gafmodel.render import rasterize
+
+        T = T_cam_from_frame.to(self.means.dtype)
+        if self.sh is None:
+            return rasterize(
+                self.means, self.quats, self.scales, self.opacities, self.colors,
+                K.to(self.means.dtype), T, width, height, background=background, backend=backend,
+            )  # fmt: skip
+        centres = invert_transform(T)[..., :3, 3]  # (B, C, 3)
+        colors = self.view_colors(centres)
+        outs = [
+            rasterize(
+                self.means, self.quats, self.scales, self.opacities, colors[:, c],
+                K[:, c : c + 1].to(self.means.dtype), T[:, c : c + 1], width, height,
+                background=background, backend=backend,
+            )
+            for c in range(T.shape[1])
+        ]  # fmt: skip
+        return tuple(torch.cat([o[i] for o in outs], dim=1) for i in range(3))  # type: ignore[return-value]
+
+    def select(self, index: Tensor) -> Gaussians:
+        """Gaussians at ``index (B, M)`` (long) of every batch element, e.g. a fixed-size subset."""
+
+        def g(x: Tensor | None) -> Tensor | None:
+            if x is None:
+                return None
+            idx = index.reshape(*index.shape, *([1] * (x.dim() - 2))).expand(*index.shape, *x.shape[2:])
+            return torch.gather(x, 1, idx)
+
+        return dataclasses.replace(
+            self,
+            means=g(self.means), delta_means=g(self.delta_means), quats=g(self.quats), scales=g(self.scales),
+            opacities=g(self.opacities), colors=g(self.colors), sh=g(self.sh),
+        )  # fmt: skip
+
+    def detach(self) -> Gaussians:
+        """A copy cut from the autograd graph."""
+        return dataclasses.replace(
+            self,
+            **{
+                f.name: getattr(self, f.name).detach()
+                for f in dataclasses.fields(self)
+                if isinstance(getattr(self, f.name), Tensor)
+            },
+        )
+
+
+class GaussianActionField(nn.Module):
+    """GAF: ``forward(images (B, V, 3, H, W) in [0, 1], K (B, V, 3, 3)) -> Gaussians`` (V >= 2).
+
+    Backbone (:class:`gafmodel.backbone.Backbone`) + heads (:class:`gafmodel.heads.GaussianHeads`);
+    all outputs in the first input camera's frame.
+    """
+
+    def __init__(self, config: GafModelConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or GafModelConfig.preset("tiny")
+        self.backbone = Backbone(self.config)
+        self.heads = GaussianHeads(self.config)
+
+    def forward(self, images: Tensor, K: Tensor) -> Gaussians:
+        if images.dim() != 5 or images.shape[2] != 3:
+            raise ValueError(f"images must be (B, V, 3, H, W), got {tuple(images.shape)}")
+        B, V, _, H, W = images.shape
+        if V < 2:
+            raise ValueError(f"GaussianActionField needs at least 2 input views, got {V}")
+        if tuple(K.shape) != (B, V, 3, 3):
+            raise ValueError(f"K must be (B, V, 3, 3) = {(B, V, 3, 3)}, got {tuple(K.shape)}")
+        hooks = self.backbone(images, K)
+        out = self.heads(hooks, images, K)
+
+        def flat(x: Tensor) -> Tensor:  # (B, V, H, W, ...) -> (B, V*H*W, ...)
+            return x.reshape(B, V * H * W, *x.shape[4:])
+
+        return Gaussians(
+            means=flat(out.means), delta_means=flat(out.delta_means), quats=flat(out.quats),
+            scales=flat(out.scales), opacities=flat(out.opacities), colors=flat(out.colors),
+            sh=None if out.sh is None else flat(out.sh), n_views=V, height=H, width=W,
+        )  # fmt: skip
+
+    def param_groups(self, lr: float, backbone_lr_scale: float = 0.1) -> list[dict[str, Any]]:
+        """Optimizer groups: the backbone at ``lr * backbone_lr_scale``, the heads at ``lr`` (paper: 0.1)."""
+        return [
+            {"params": list(self.backbone.parameters()), "lr": lr * backbone_lr_scale},
+            {"params": list(self.heads.parameters()), "lr": lr},
+        ]
+
+
+# --------------------------------------------------------------------------------------------------
+# Training glue: split a FramePairs sample into inputs and targets, render the targets.
+
+
+@dataclass
+class PairBatch:
+    """A frame pair split into network inputs (at t) and supervision targets (at t and t + dt).
+
+    Shapes (B batch, V input views, M target views): ``inputs (B, V, 3, H, W)``, ``K_inputs (B, V, 3, 3)``,
+    ``T_cam_from_world_inputs (B, V, 4, 4)`` (at t), ``masks_inputs (B, V, H, W)`` or None (gripper);
+    ``targets (B, 2, M, 3, H, W)`` at t and t + dt, ``K_targets (B, 2, M, 3, 3)``,
+    ``T_cam_from_world_targets (B, 2, M, 4, 4)``; ``input_names``, ``target_names``.
+    """
+
+    inputs: Tensor
+    K_inputs: Tensor
+    T_cam_from_world_inputs: Tensor
+    targets: Tensor
+    K_targets: Tensor
+    T_cam_from_world_targets: Tensor
+    masks_inputs: Tensor | None
+    input_names: list[str]
+    target_names: list[str]
+
+    def to(self, device: torch.device | str) -> PairBatch:
+        return dataclasses.replace(
+            self,
+            **{
+                f.name: getattr(self, f.name).to(device)
+                for f in dataclasses.fields(self)
+                if isinstance(getattr(self, f.name), Tensor)
+            },
+        )
+
+
+DEFAULT_INPUT_CAMERAS = ("front_left", "front_right")
+
+
+def split_pair(
+    sample: dict[str, Any],
+    camera_names: Sequence[str],
+    input_cameras: Sequence[str] = DEFAULT_INPUT_CAMERAS,
+    target_cameras: Sequence[str] | None = None,
+) -> PairBatch:
+    """Split a :class:`gafdata.FramePairs` sample (or a collated batch of them) into a :class:`PairBatch`.
+
+    ``camera_names`` is the order of the sample's camera axis C. Inputs are ``input_cameras`` at t;
+    targets default to every other camera (e.g. ``novel_*`` and ``wrist``), at t and at t + dt.
+    """
+    images = sample["images"]
+    batched = images.dim() == 6
+    names = list(camera_names)
+
+    def b(x: Tensor) -> Tensor:
+        return x if batched else x[None]
+
+    missing = [c for c in input_cameras if c not in names]
+    if missing:
+        raise ValueError(f"input cameras {missing} are not in the sample's cameras {names}")
+    if target_cameras is None:
+        target_cameras = [c for c in names if c not in input_cameras]
+    missing = [c for c in target_cameras if c not in names]
+    if missing:
+        raise ValueError(f"target cameras {missing} are not in the sample's cameras {names}")
+    if not target_cameras:
+        raise ValueError(f"no target cameras left besides the inputs {list(input_cameras)}")
+    ii = [names.index(c) for c in input_cameras]
+    ti = [names.index(c) for c in target_cameras]
+    images, K, T = b(images).float(), b(sample["K"]).float(), b(sample["T_cam_from_world"]).float()
+    masks = sample.get("masks")
+    return PairBatch(
+        inputs=images[:, 0, ii],
+        K_inputs=K[:, 0, ii],
+        T_cam_from_world_inputs=T[:, 0, ii],
+        targets=images[:, :, ti],
+        K_targets=K[:, :, ti],
+        T_cam_from_world_targets=T[:, :, ti],
+        masks_inputs=None if masks is None else b(masks)[:, 0, ii].bool(),
+        input_names=list(input_cameras),
+        target_names=list(target_cameras),
+    )
+
+
+def render_targets(
+    gaussians: Gaussians, batch: PairBatch, background: Tensor | None = None, backend: str = "auto"
+) -> tuple[Tensor, Tensor]:
+    """Render the current Gaussians into the targets at t and the future ones into the targets at t + dt.
+
+    Gaussians are in the first input camera's frame; each target camera gets
+    ``T_cam_from_cam1 = T_cam_from_world @ inv(T_cam_from_world[input 1])`` from the dataset's
+    extrinsics. Returns ``rgb (B, 2, M, 3, H, W)`` and ``alpha (B, 2, M, H, W)``.
+    """
+    H, W = batch.targets.shape[-2:]
+    T_world_from_cam1 = invert_transform(batch.T_cam_from_world_inputs[:, 0])
+    outs_rgb, outs_alpha = [], []
+    for i, g in enumerate((gaussians, gaussians.future())):
+        T = batch.T_cam_from_world_targets[:, i] @ T_world_from_cam1[:, None]
+        rgb, alpha, _ = g.render(batch.K_targets[:, i], T, H, W, background=background, backend=backend)
+        outs_rgb.append(rgb.permute(0, 1, 4, 2, 3))
+        outs_alpha.append(alpha)
+    return torch.stack(outs_rgb, dim=1), torch.stack(outs_alpha, dim=1)

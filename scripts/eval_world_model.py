@@ -1,0 +1,284 @@
+"""Train a GAF world model on a small PyBullet dataset and report held-out pairs' image quality.
+
+    .venv/bin/gafdata sim --task push_button --episodes 8 --out /tmp/demos
+    .venv/bin/gafdata convert /tmp/demos --out /tmp/ds
+    .venv/bin/python scripts/eval_world_model.py --dataset /tmp/ds --val-episodes 2 --steps 1500
+
+Split: the last ``--val-episodes`` episodes are held out (no frame of theirs is seen in training).
+Inputs: ``front_left``, ``front_right`` at t; targets: every other camera at t and t + dt, placed with
+the dataset's extrinsics. Reported per held-out pair and averaged: PSNR, SSIM (scikit-image
+compatible), LPIPS (only when the VGG16 weights are on disk) for current and future views; the
+"static" future baseline (current Gaussians rendered at t + dt, i.e. a zero motion head); and the init
+action's error against the recorded end-effector motion (gripper masks of the input views, weighted
+Kabsch). ``--checkpoint`` evaluates a saved model without training. Writes ``--out/metrics.json`` and
+``--out/model.pt``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from overfit_world_model import WHITE, make_model, rig_pose, save_picture, scene_depth, train_step
+
+from gafmodel import geometry as geo
+from gafmodel.config import GafModelConfig
+from gafmodel.init_action import init_action
+from gafmodel.losses import GafLoss, load_lpips
+from gafmodel.metrics import image_metrics, mean_metrics, psnr
+from gafmodel.world_model import (
+    DEFAULT_INPUT_CAMERAS,
+    GaussianActionField,
+    PairBatch,
+    render_targets,
+    split_pair,
+)
+
+
+def split_by_episode(pairs: Any, val_episodes: int) -> tuple[list[int], list[int]]:
+    """Pair indices of the training and the held-out episodes (the last ``val_episodes`` episodes)."""
+    ep_of_pair = np.asarray(pairs.data.episode_index)[pairs.starts]
+    episodes = sorted(set(ep_of_pair.tolist()))
+    if len(episodes) <= val_episodes:
+        raise SystemExit(
+            f"dataset has {len(episodes)} episodes; need more than --val-episodes {val_episodes}"
+        )
+    val = set(episodes[-val_episodes:])
+    train_idx = [i for i, e in enumerate(ep_of_pair) if e not in val]
+    val_idx = [i for i, e in enumerate(ep_of_pair) if e in val]
+    return train_idx, val_idx
+
+
+def cache_pairs(pairs: Any, indices: Sequence[int]) -> list[dict[str, torch.Tensor]]:
+    """Decode the pairs once; images kept as uint8 to save memory."""
+    out = []
+    for i in indices:
+        s = pairs[i]
+        s["images"] = (s["images"] * 255).round().to(torch.uint8)
+        out.append(s)
+    return out
+
+
+def as_float(sample: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {**sample, "images": sample["images"].float() / 255.0}
+
+
+def collate(samples: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    return {
+        k: torch.stack([as_float(s)[k] for s in samples])
+        for k in samples[0]
+        if isinstance(samples[0][k], torch.Tensor)
+    }
+
+
+def ee_pose(state: torch.Tensor) -> torch.Tensor:
+    """``T_world_from_ee (..., 4, 4)`` from the state's position (m) and quaternion x, y, z, w."""
+    return geo.pose_to_matrix(state[..., :3].double(), state[..., 3:7].double())
+
+
+@torch.no_grad()
+def evaluate_pairs(
+    model: GaussianActionField,
+    samples: Sequence[dict[str, torch.Tensor]],
+    camera_names: Sequence[str],
+    lpips_net: torch.nn.Module | None,
+    n_steps: int = 8,
+) -> tuple[dict[str, Any], list[dict[str, Any]], tuple[PairBatch, torch.Tensor] | None]:
+    """Mean and per-pair metrics on ``samples``; also the first pair's batch and renders (for a picture)."""
+    model.eval()
+    rows: list[dict[str, Any]] = []
+    per_cam: dict[str, list[torch.Tensor]] = {}
+    first = None
+    for s in samples:
+        batch = split_pair(as_float(s), camera_names)
+        g = model(batch.inputs, batch.K_inputs)
+        rendered, _ = render_targets(g, batch, background=WHITE)
+        rendered = rendered.clamp(0, 1)
+        row: dict[str, Any] = {"episode": int(s["episode_index"]), "frame": int(s["frame_index"])}
+        for i, when in enumerate(("now", "future")):
+            m = image_metrics(rendered[:, i], batch.targets[:, i], lpips_net)
+            for k, v in m.items():
+                row[f"{k}_{when}"] = None if v is None else float(v.mean())
+        # Static baseline: the current Gaussians rendered into the t + dt targets (no motion).
+        H, W = batch.targets.shape[-2:]
+        T_w_c1 = geo.invert_transform(batch.T_cam_from_world_inputs[:, 0])
+        T = batch.T_cam_from_world_targets[:, 1] @ T_w_c1[:, None]
+        static, _, _ = g.render(batch.K_targets[:, 1], T, H, W, background=WHITE)
+        row["psnr_future_static"] = float(
+            psnr(static.permute(0, 1, 4, 2, 3).clamp(0, 1), batch.targets[:, 1]).mean()
+        )
+        # Init action vs the recorded end-effector motion.
+        if batch.masks_inputs is not None and "state" in s and int(batch.masks_inputs.sum()) >= 3:
+            T_ee = ee_pose(s["state"][0])[None]
+            T_ee_next = ee_pose(s["state"][1])[None]
+            try:
+                steps = init_action(g, batch.masks_inputs, T_ee, T_w_c1.double(), n_steps=n_steps)
+            except ValueError:
+                steps = None
+            if steps is not None:
+                d = steps[0, -1].double()
+                row["init_action_trans_mm"] = float((d[:3, 3] - T_ee_next[0, :3, 3]).norm() * 1e3)
+                row["init_action_rot_deg"] = float(
+                    torch.rad2deg(geo.rotation_angle(d[:3, :3] @ T_ee_next[0, :3, :3].T))
+                )
+                row["ee_motion_mm"] = float((T_ee_next[0, :3, 3] - T_ee[0, :3, 3]).norm() * 1e3)
+        rows.append(row)
+        p = psnr(rendered, batch.targets)[0]  # (2, M)
+        for j, name in enumerate(batch.target_names):
+            per_cam.setdefault(name, []).append(p[:, j])
+        if first is None:
+            first = (batch, rendered)
+    keys = sorted({k for r in rows for k in r if k not in ("episode", "frame")})
+    mean = mean_metrics([{k: r.get(k) for k in keys} for r in rows])
+    mean["psnr_per_camera"] = {  # type: ignore[assignment]
+        name: {"now": float(torch.stack(v)[:, 0].mean()), "future": float(torch.stack(v)[:, 1].mean())}
+        for name, v in per_cam.items()
+    }
+    return mean, rows, first
+
+
+def train(
+    model: GaussianActionField,
+    samples: Sequence[dict[str, torch.Tensor]],
+    camera_names: Sequence[str],
+    steps: int,
+    lr: float,
+    batch_size: int,
+    views_per_step: int,
+    lpips_weight: float,
+    time_budget: float | None,
+    seed: int,
+    log_every: int = 50,
+    coarse_fraction: float = 0.7,
+    supervise_inputs: bool = True,
+) -> list[dict[str, float]]:
+    """Adam (backbone at 0.1 lr) with a 5% warm-up and cosine decay, random pairs per step.
+
+    The first ``coarse_fraction`` of the steps render at half resolution; ``supervise_inputs`` adds the
+    input cameras to the targets (metrics are still computed on the other cameras only).
+    """
+    loss_fn = GafLoss(lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None)
+    opt = torch.optim.Adam(model.param_groups(lr, 0.1), lr=lr)
+    warm = max(1, steps // 20)
+
+    def schedule(s: int) -> float:
+        return min(1.0, (s + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(s / steps, 1.0)))
+
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, schedule)
+    gen = torch.Generator().manual_seed(seed)
+    t0 = time.perf_counter()
+    curve = []
+    print(f"{'step':>6} {'time_s':>7} {'loss':>9} {'mse_now':>9} {'mse_future':>10}")
+    for step in range(1, steps + 1):
+        idx = torch.randint(0, len(samples), (batch_size,), generator=gen).tolist()
+        targets = list(camera_names) if supervise_inputs else None
+        batch = split_pair(collate([samples[i] for i in idx]), camera_names, target_cameras=targets)
+        scale = 2 if step <= coarse_fraction * steps else 1
+        out = train_step(model, loss_fn, opt, batch, views_per_step, gen, render_scale=scale)
+        sched.step()
+        elapsed = time.perf_counter() - t0
+        if step % log_every == 0 or step == steps:
+            print(
+                f"{step:6d} {elapsed:7.1f} {out['loss']:9.5f} {out['mse_now']:9.5f} {out['mse_future']:10.5f}"
+            )
+            curve.append({"step": step, "time_s": round(elapsed, 1), **out})
+        if time_budget is not None and elapsed > time_budget:
+            print(f"time budget of {time_budget:.0f} s reached at step {step}")
+            break
+    return curve
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--dataset", required=True)
+    ap.add_argument("--val-episodes", type=int, default=1, help="last episodes held out (default 1)")
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--lr", type=float, default=1e-3, help="heads' learning rate (backbone: 0.1x)")
+    ap.add_argument("--batch-size", type=int, default=1)
+    ap.add_argument("--views-per-step", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    ap.add_argument("--lpips-weight", type=float, default=0.05)
+    ap.add_argument("--preset", default="tiny", choices=["tiny", "base", "large"])
+    ap.add_argument("--time-budget", type=float, default=None, help="stop training after this many seconds")
+    ap.add_argument(
+        "--max-val-pairs", type=int, default=None, help="evaluate at most this many held-out pairs"
+    )
+    ap.add_argument("--checkpoint", default=None, help="evaluate this saved model instead of training")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="eval_out")
+    args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+
+    from gafdata.pairs import FramePairs
+
+    pairs = FramePairs(args.dataset)
+    names = list(pairs.cameras)
+    missing = [c for c in DEFAULT_INPUT_CAMERAS if c not in names]
+    if missing:
+        raise SystemExit(f"{args.dataset}: lacks input cameras {missing} (has {names})")
+    train_idx, val_idx = split_by_episode(pairs, args.val_episodes)
+    if args.max_val_pairs is not None and len(val_idx) > args.max_val_pairs:
+        val_idx = [val_idx[int(i)] for i in np.linspace(0, len(val_idx) - 1, args.max_val_pairs).round()]
+    print(f"{args.dataset}: {len(train_idx)} training pairs, {len(val_idx)} held-out pairs "
+          f"(last {args.val_episodes} episode(s)); cameras {names}")  # fmt: skip
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(args.seed)
+    curve: list[dict[str, float]] = []
+    if args.checkpoint:
+        ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=True)
+        model = GaussianActionField(GafModelConfig.from_dict(ckpt["config"]))
+        model.load_state_dict(ckpt["state_dict"])
+    else:
+        t0 = time.perf_counter()
+        train_samples = cache_pairs(pairs, train_idx)
+        print(f"decoded {len(train_samples)} training pairs in {time.perf_counter() - t0:.1f} s")
+        # Starting depth and rig pose from the TRAINING split's extrinsics (see make_model).
+        first = split_pair(as_float(train_samples[0]), names)
+        model = make_model(args.preset, args.seed, scene_depth(first), rig_pose(first), init_scale=0.01)
+        curve = train(
+            model, train_samples, names, args.steps, args.lr, args.batch_size, args.views_per_step,
+            args.lpips_weight, args.time_budget, args.seed,
+        )  # fmt: skip
+        torch.save({"config": model.config.to_dict(), "state_dict": model.state_dict()}, out / "model.pt")
+    lpips_net = load_lpips()
+    val_samples = cache_pairs(pairs, val_idx)
+    mean, rows, first = evaluate_pairs(model, val_samples, names, lpips_net)
+    result = {"dataset": str(args.dataset), "train_pairs": len(train_idx), "val_pairs": len(val_idx),
+              "args": vars(args), "mean": mean, "pairs": rows, "curve": curve}  # fmt: skip
+    (out / "metrics.json").write_text(json.dumps(result, indent=1))
+    if first is not None:
+        save_picture(out / "heldout.png", *first)
+
+    def f(key: str, fmt: str = "{:.2f}") -> str:
+        v = mean.get(key)
+        return "n/a" if v is None else fmt.format(v)
+
+    print(f"held-out ({len(val_idx)} pairs): PSNR now {f('psnr_now')} dB, future {f('psnr_future')} dB "
+          f"(static baseline {f('psnr_future_static')} dB); SSIM now {f('ssim_now', '{:.3f}')}, "
+          f"future {f('ssim_future', '{:.3f}')}; LPIPS now {f('lpips_now', '{:.3f}')}, "
+          f"future {f('lpips_future', '{:.3f}')}")  # fmt: skip
+    print(
+        f"init action vs recorded EE motion ({f('ee_motion_mm', '{:.1f}')} mm mean): "
+        f"{f('init_action_trans_mm', '{:.1f}')} mm, {f('init_action_rot_deg', '{:.2f}')} deg"
+    )
+    for name, v in mean["psnr_per_camera"].items():  # type: ignore[union-attr]
+        print(f"  {name:>12}: PSNR now {v['now']:.2f} dB, future {v['future']:.2f} dB")
+    print(f"wrote {out / 'metrics.json'}")
+    return result
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

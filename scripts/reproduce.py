@@ -1,0 +1,608 @@
+#!/usr/bin/env python
+"""Reproduce the paper's claims on the gaf PyBullet suite and write ``docs/results.md``.
+
+    .venv/bin/python scripts/reproduce.py --budget {smoke,cpu,gpu} [--out runs/reproduce]
+
+Sections (each number is written by this script from a run, with the command, budget, machine, date):
+
+1. Reconstruction: PSNR / SSIM / LPIPS of current and future novel views per task (the paper's
+   Table II layout) on held-out episodes, beside the paper's RLBench figures (a different benchmark).
+2. Success rates per task (Table I layout): LeRobot's ``diffusion`` policy on the same demos, GAF without
+   the world model (``--policy.use_world_model=false``), GAF without refinement (the world-model stage's
+   init action), and full GAF. Training on ``demos`` demos per task, testing on unseen seeds.
+3. Multi-task: one GAF policy trained on 4 tasks, evaluated per task.
+4. Spatial generalisation: success over a grid of object positions, drawn as a picture with the
+   training demos' positions.
+
+Budgets: ``smoke`` runs in minutes and checks the script end to end (its numbers mean nothing);
+``cpu`` is what a 2-core machine does in about an hour; ``gpu`` is the full protocol (20 demos per task,
+100 unseen seeds per task, all nine tasks) for a CUDA machine.
+
+Every step is a command a user could type (``gafdata sim/convert``, ``lerobot-train``,
+``lerobot-eval``); logs go to ``<out>/logs``. Finished steps are skipped on a rerun (``--fresh`` redoes
+everything), so an interrupted run continues.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+ALL_TASKS = [
+    "toilet_seat_down", "open_grill", "close_grill", "close_fridge", "phone_on_base",
+    "lift_lid", "close_microwave", "push_button", "close_laptop",
+]  # fmt: skip
+MULTI_TASKS = ["toilet_seat_down", "close_microwave", "lift_lid", "close_laptop"]
+RECON_TASKS = ["close_microwave", "toilet_seat_down", "lift_lid"]
+
+# The paper's figures (RLBench, not our suite): Table I success %, Table II reconstruction.
+PAPER_SUCCESS = {
+    "diffusion": {"toilet_seat_down": 39, "open_grill": 20, "close_grill": 36, "close_fridge": 16,
+                  "phone_on_base": 23, "lift_lid": 81, "close_microwave": 62, "push_button": 61,
+                  "close_laptop": 64},
+    "gaf_no_world_model": {"toilet_seat_down": 57, "open_grill": 16, "close_grill": 49, "close_fridge": 27,
+                           "phone_on_base": 31, "lift_lid": 94, "close_microwave": 79, "push_button": 58,
+                           "close_laptop": 51},
+    "gaf": {"toilet_seat_down": 71, "open_grill": 26, "close_grill": 55, "close_fridge": 42,
+            "phone_on_base": 35, "lift_lid": 100, "close_microwave": 85, "push_button": 61,
+            "close_laptop": 69},
+}  # fmt: skip
+PAPER_RECON = {
+    "close_microwave": {"now": (27.0986, 0.7976, 0.1291), "future": (24.5881, 0.7650, 0.1489)},
+    "toilet_seat_down": {"now": (28.1652, 0.7779, 0.1352), "future": (27.2951, 0.7655, 0.1456)},
+    "lift_lid": {"now": (28.4912, 0.7705, 0.1286), "future": (27.0150, 0.7483, 0.1413)},
+}
+PAPER_MULTI = {"diffusion": [55, 50, 39, 18], "gaf": [59, 85, 57, 79]}
+
+METHODS = [
+    ("diffusion", "LeRobot diffusion (V-A baseline)"),
+    ("gaf_no_world_model", "GAF w/o world model"),
+    ("gaf_init_action", "GAF w/o refinement (init action)"),
+    ("gaf", "GAF (full)"),
+]
+
+
+@dataclass
+class Budget:
+    """Sizes of one reproduction run."""
+
+    tasks: list[str]
+    recon_tasks: list[str]
+    multi_tasks: list[str]
+    demos: int
+    test_demos: int
+    eval_seeds: int
+    world_model_steps: int
+    refiner_steps: int
+    diffusion_steps: int
+    batch_size: int
+    model_size: str
+    image_size: int
+    n_novel: int
+    grid: int
+    grid_task: str = "push_button"
+    device: str = "cpu"
+    extra_train: list[str] = field(default_factory=list)
+
+
+BUDGETS: dict[str, Budget] = {
+    "smoke": Budget(
+        tasks=["push_button"], recon_tasks=["push_button"], multi_tasks=["push_button", "close_laptop"],
+        demos=1, test_demos=1, eval_seeds=1, world_model_steps=2, refiner_steps=2, diffusion_steps=2,
+        batch_size=2, model_size="tiny", image_size=32, n_novel=1, grid=2,
+        extra_train=["--policy.lpips_weight=0"],
+    ),
+    "cpu": Budget(
+        tasks=["push_button", "close_microwave", "lift_lid"], recon_tasks=["close_microwave", "lift_lid"],
+        multi_tasks=MULTI_TASKS, demos=8, test_demos=2, eval_seeds=10, world_model_steps=150,
+        refiner_steps=300, diffusion_steps=300, batch_size=4, model_size="tiny", image_size=64, n_novel=2,
+        grid=4, extra_train=["--policy.lpips_weight=0"],
+    ),
+    "gpu": Budget(
+        tasks=ALL_TASKS, recon_tasks=RECON_TASKS, multi_tasks=MULTI_TASKS, demos=20, test_demos=5,
+        eval_seeds=100, world_model_steps=50_000, refiner_steps=100_000, diffusion_steps=100_000,
+        batch_size=8, model_size="large", image_size=128, n_novel=4, grid=7, device="cuda",
+    ),
+}  # fmt: skip
+
+TEST_SEED0 = 100_000  # unseen seeds start here; training demos use seeds 0 .. demos-1
+
+
+class StepFailed(RuntimeError):
+    pass
+
+
+class Runner:
+    def __init__(self, budget_name: str, out: Path, fresh: bool):
+        self.budget_name = budget_name
+        self.b = BUDGETS[budget_name]
+        self.out = out
+        if fresh and out.exists():
+            shutil.rmtree(out)
+        (out / "logs").mkdir(parents=True, exist_ok=True)
+        self.results_path = out / "results.json"
+        self.results: dict[str, Any] = (
+            json.loads(self.results_path.read_text()) if self.results_path.is_file() else {}
+        )
+        self.commands: list[str] = []
+        self.env = {
+            **os.environ,
+            "SVT_LOG": "1",
+            "HF_HUB_OFFLINE": "1",
+            "WANDB_MODE": "disabled",
+            "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "2"),
+        }
+
+    # ── plumbing ─────────────────────────────────────────────────────────
+    def save(self) -> None:
+        self.results_path.write_text(json.dumps(self.results, indent=1, default=str) + "\n")
+
+    def sh(self, name: str, cmd: list[str]) -> None:
+        log = self.out / "logs" / f"{name}.log"
+        shown = " ".join([Path(cmd[0]).name, *cmd[1:]]) if cmd[0].startswith(str(BIN)) else " ".join(cmd)
+        shown = shown.replace(sys.executable, "python")
+        self.commands.append(shown)
+        t0 = time.perf_counter()
+        print(f"  $ {shown[:160]}{' ...' if len(shown) > 160 else ''}", flush=True)
+        with log.open("w") as f:
+            f.write("$ " + shown + "\n")
+            f.flush()
+            rc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=self.env, check=False).returncode
+        if rc != 0:
+            tail = [ln for ln in log.read_text(errors="replace").splitlines() if ln.strip()][-3:]
+            raise StepFailed(f"{name}: exit {rc}: {' | '.join(tail)[-300:]} (log {log})")
+        print(f"    done in {time.perf_counter() - t0:.0f} s", flush=True)
+
+    def cached(self, key: str, fn):
+        if key in self.results:
+            return self.results[key]
+        value = fn()
+        self.results[key] = value
+        self.save()
+        return value
+
+    # ── data ─────────────────────────────────────────────────────────────
+    def demos(self, task: str, split: str) -> Path:
+        n, seed = (self.b.demos, 0) if split == "train" else (self.b.test_demos, TEST_SEED0)
+        out = self.out / "demos" / split / task
+        if not (out / "index.json").exists() and not any(out.glob("*/scene.json")):
+            b = self.b
+            self.sh(
+                f"sim_{split}_{task}",
+                [sys.executable, "-m", "gafdata.cli", "sim", "--task", task, "--episodes", str(n),
+                 "--seed", str(seed), "--out", str(out), "--size", f"{b.image_size}x{b.image_size}",
+                 "--novel", str(b.n_novel), "--workers", "2", "--overwrite"],
+            )  # fmt: skip
+        return out
+
+    def dataset(self, name: str, demo_dirs: list[Path], extra: list[str] | None = None) -> Path:
+        out = self.out / "data" / name
+        if not (out / "meta" / "gaf.json").is_file():
+            self.sh(
+                f"convert_{name}",
+                [sys.executable, "-m", "gafdata.cli", "convert", *map(str, demo_dirs), "--out", str(out),
+                 "--workers", "2", "--overwrite", *(extra or [])],
+            )  # fmt: skip
+        return out
+
+    # ── training and evaluation ──────────────────────────────────────────
+    def train(self, name: str, dataset: Path, policy: list[str], steps: int) -> Path:
+        out = self.out / "train" / name
+        ckpt = out / "checkpoints" / "last" / "pretrained_model"
+        if ckpt.is_dir():
+            return ckpt
+        if out.exists():
+            shutil.rmtree(out)
+        self.sh(
+            f"train_{name}",
+            [str(BIN / "lerobot-train"), f"--dataset.repo_id=gaf/{dataset.name}", f"--dataset.root={dataset}",
+             *policy, f"--policy.device={self.b.device}", "--policy.push_to_hub=false", f"--steps={steps}",
+             f"--batch_size={self.b.batch_size}", "--num_workers=0", f"--log_freq={max(1, steps // 20)}",
+             f"--save_freq={steps}", f"--output_dir={out}", "--wandb.enable=false", "--seed=0"],
+        )  # fmt: skip
+        if not ckpt.is_dir():
+            raise StepFailed(f"train_{name}: no checkpoint at {ckpt}")
+        return ckpt
+
+    def gaf_policy_args(self, stage: str, extra: list[str] | None = None) -> list[str]:
+        return [
+            "--policy.type=gaf", f"--policy.stage={stage}", f"--policy.model_size={self.b.model_size}",
+            *self.b.extra_train, *(extra or []),
+        ]  # fmt: skip
+
+    def diffusion_policy_args(self) -> list[str]:
+        """LeRobot's diffusion policy from scratch (no ImageNet download), crops fitted to the image size."""
+        crop = int(self.b.image_size * 0.875)
+        return [
+            "--policy.type=diffusion", "--policy.pretrained_backbone_weights=null",
+            f"--policy.crop_shape=[{crop},{crop}]",
+        ]  # fmt: skip
+
+    def evaluate(
+        self, name: str, ckpt: Path, task: str, episodes: int, seed: int, env_extra: list[str]
+    ) -> dict:
+        out = self.out / "eval" / name
+        info = out / "eval_info.json"
+        if not info.is_file():
+            if out.exists():
+                shutil.rmtree(out)
+            b = self.b
+            self.sh(
+                f"eval_{name}",
+                [str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", f"--policy.device={b.device}",
+                 "--env.type=gaf_pybullet", f"--env.task={task}", f"--env.observation_width={b.image_size}",
+                 f"--env.observation_height={b.image_size}", f"--env.n_novel={b.n_novel}", *env_extra,
+                 f"--eval.n_episodes={episodes}", "--eval.batch_size=1", f"--output_dir={out}", f"--seed={seed}"],
+            )  # fmt: skip
+        d = json.loads(info.read_text())
+        per = d.get("per_episode") or []
+        return {
+            "pc_success": float(d["overall"]["pc_success"]),
+            "n_episodes": int(d["overall"].get("n_episodes", episodes)),
+            "successes": [bool(e.get("success")) for e in per],
+        }
+
+    # ── sections ─────────────────────────────────────────────────────────
+    def per_task(self, task: str) -> dict[str, Any]:
+        b = self.b
+        data = self.dataset(task, [self.demos(task, "train")])
+        data_dp = self.dataset(
+            f"{task}_inputs", [self.demos(task, "train")],
+            ["--pybullet-cameras", "front_left,front_right,wrist", "--pybullet-no-masks"],
+        )  # fmt: skip
+        wm = self.train(f"{task}_world_model", data, self.gaf_policy_args("world_model"), b.world_model_steps)
+        full = self.train(
+            f"{task}_gaf", data, self.gaf_policy_args("refiner", [f"--policy.world_model_path={wm}"]),
+            b.refiner_steps,
+        )  # fmt: skip
+        no_wm = self.train(
+            f"{task}_no_world_model", data,
+            self.gaf_policy_args("refiner", ["--policy.use_world_model=false"]), b.refiner_steps,
+        )  # fmt: skip
+        dp = self.train(f"{task}_diffusion", data_dp, self.diffusion_policy_args(), b.diffusion_steps)
+        res: dict[str, Any] = {}
+        runs = {"gaf": full, "gaf_no_world_model": no_wm, "gaf_init_action": wm, "diffusion": dp}
+        for method, ckpt in runs.items():
+            env_extra = ["--env.cameras=inputs"] if method == "diffusion" else []
+            res[method] = self.cached(
+                f"success/{task}/{method}",
+                lambda m=method, c=ckpt, e=env_extra: self.evaluate(
+                    f"{task}_{m}", c, task, b.eval_seeds, TEST_SEED0, e
+                ),
+            )
+        res["checkpoints"] = {k: str(v) for k, v in runs.items()}
+        return res
+
+    def reconstruction(self, task: str) -> dict[str, Any]:
+        from gafmodel.predictions import evaluate_world_model, save_prediction_renders
+
+        wm = self.out / "train" / f"{task}_world_model" / "checkpoints" / "last" / "pretrained_model"
+        if not wm.is_dir():
+            data = self.dataset(task, [self.demos(task, "train")])
+            wm = self.train(
+                f"{task}_world_model", data, self.gaf_policy_args("world_model"), self.b.world_model_steps
+            )
+        test = self.dataset(f"{task}_test", [self.demos(task, "test")])
+        metrics = evaluate_world_model(wm, test, max_pairs=64 if self.budget_name != "gpu" else None)
+        save_prediction_renders(wm, test, REPO / "docs" / "results" / f"renders_{task}")
+        return metrics
+
+    def multitask(self) -> dict[str, Any]:
+        b = self.b
+        dirs = [self.demos(t, "train") for t in b.multi_tasks]
+        data = self.dataset("multitask", dirs)
+        wm = self.train(
+            "multitask_world_model", data, self.gaf_policy_args("world_model"), b.world_model_steps
+        )
+        full = self.train(
+            "multitask_gaf", data, self.gaf_policy_args("refiner", [f"--policy.world_model_path={wm}"]),
+            b.refiner_steps * max(1, len(b.multi_tasks) // 2),
+        )  # fmt: skip
+        return {
+            t: self.cached(
+                f"multitask/{t}",
+                lambda t=t: self.evaluate(f"multitask_{t}", full, t, b.eval_seeds, TEST_SEED0, []),
+            )
+            for t in b.multi_tasks
+        }
+
+    def spatial(self) -> dict[str, Any]:
+        import numpy as np
+
+        from converters.pybullet.tasks import make_task
+
+        b = self.b
+        task = b.grid_task
+        ckpts = {
+            "gaf": self.out / "train" / f"{task}_gaf" / "checkpoints" / "last" / "pretrained_model",
+            "diffusion": self.out
+            / "train"
+            / f"{task}_diffusion"
+            / "checkpoints"
+            / "last"
+            / "pretrained_model",
+        }
+        t = make_task(task)
+        r_lo, r_hi = t.DIST
+        cells = []
+        for i, r in enumerate(np.linspace(r_lo, r_hi, b.grid)):
+            for j, a in enumerate(np.linspace(-t.BEARING, t.BEARING, b.grid)):
+                cells.append((i, j, float(r * np.cos(a)), float(r * np.sin(a))))
+        out: dict[str, Any] = {"task": task, "cells": [], "train_xy": self._train_positions(task)}
+        for method, ckpt in ckpts.items():
+            if not ckpt.is_dir():
+                continue
+            extra = ["--env.cameras=inputs"] if method == "diffusion" else []
+            for i, j, x, y in cells:
+                key = f"spatial/{task}/{method}/{i}_{j}"
+                res = self.cached(
+                    key,
+                    lambda m=method, c=ckpt, x=x, y=y, i=i, j=j, e=extra: self.evaluate(
+                        f"spatial_{task}_{m}_{i}_{j}", c, task, 1, TEST_SEED0 + 7,
+                        [*e, f"--env.placement={x:.4f},{y:.4f},nan"],
+                    ),
+                )  # fmt: skip
+                out["cells"].append({"method": method, "x": x, "y": y, "success": res["pc_success"] > 0})
+        return out
+
+    def _train_positions(self, task: str) -> list[list[float]]:
+        pos = []
+        for scene in sorted((self.out / "demos" / "train" / task).glob("*/scene.json")):
+            m = json.loads(scene.read_text())
+            params = m.get("params") or m.get("task_params") or {}
+            if "x" in params and "y" in params:
+                pos.append([float(params["x"]), float(params["y"])])
+        return pos
+
+    # ── driver ───────────────────────────────────────────────────────────
+    def run(self, sections: list[str]) -> dict[str, Any]:
+        started = time.perf_counter()
+        report: dict[str, Any] = {"errors": {}}
+        if "success" in sections:
+            report["success"] = {}
+            for task in self.b.tasks:
+                print(f"[success] {task}", flush=True)
+                try:
+                    report["success"][task] = self.per_task(task)
+                except StepFailed as e:
+                    report["errors"][f"success/{task}"] = str(e)
+        if "recon" in sections:
+            report["recon"] = {}
+            for task in self.b.recon_tasks:
+                print(f"[reconstruction] {task}", flush=True)
+                try:
+                    report["recon"][task] = self.cached(
+                        f"recon/{task}", lambda t=task: self.reconstruction(t)
+                    )
+                except StepFailed as e:
+                    report["errors"][f"recon/{task}"] = str(e)
+        if "multitask" in sections:
+            print(f"[multi-task] {', '.join(self.b.multi_tasks)}", flush=True)
+            try:
+                report["multitask"] = self.multitask()
+            except StepFailed as e:
+                report["errors"]["multitask"] = str(e)
+        if "spatial" in sections:
+            print(f"[spatial] {self.b.grid_task} on a {self.b.grid}x{self.b.grid} grid", flush=True)
+            try:
+                report["spatial"] = self.spatial()
+            except StepFailed as e:
+                report["errors"]["spatial"] = str(e)
+        report["seconds"] = time.perf_counter() - started
+        return report
+
+
+# ── the report ──────────────────────────────────────────────────────────
+
+
+def _fmt(v: Any, nd: int = 1) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.{nd}f}"
+    return str(v)
+
+
+def plot_spatial(spatial: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = sorted({c["method"] for c in spatial["cells"]})
+    fig, axes = plt.subplots(1, max(1, len(methods)), figsize=(4.2 * max(1, len(methods)), 4), squeeze=False)
+    for ax, method in zip(axes[0], methods, strict=False):
+        cells = [c for c in spatial["cells"] if c["method"] == method]
+        ok = [c for c in cells if c["success"]]
+        bad = [c for c in cells if not c["success"]]
+        ax.scatter([c["x"] for c in ok], [c["y"] for c in ok], c="tab:red", s=90, label="success")
+        ax.scatter([c["x"] for c in bad], [c["y"] for c in bad], c="tab:blue", s=90, label="failure")
+        tr = spatial.get("train_xy") or []
+        if tr:
+            ax.scatter(
+                [p[0] for p in tr], [p[1] for p in tr], marker="*", c="purple", s=140, label="training demo"
+            )
+        ax.set_title(f"{method}: {len(ok)}/{len(cells)}")
+        ax.set_xlabel("x (m, world)")
+        ax.set_ylabel("y (m, world)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.legend(fontsize=7, loc="best")
+    fig.suptitle(f"Spatial generalisation, {spatial['task']}")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_success(success: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    tasks = list(success)
+    fig, ax = plt.subplots(figsize=(max(5, 1.4 * len(tasks) + 2), 3.4))
+    w = 0.8 / len(METHODS)
+    for k, (m, label) in enumerate(METHODS):
+        vals = [success[t].get(m, {}).get("pc_success", np.nan) for t in tasks]
+        ax.bar(np.arange(len(tasks)) + (k - 1.5) * w, vals, w, label=label)
+    ax.set_xticks(np.arange(len(tasks)), tasks, rotation=20, fontsize=8)
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(report: dict[str, Any], runner: Runner, path: Path, cmdline: str) -> None:
+    b = runner.b
+    machine = f"{platform.node() or 'unknown'}, {platform.processor() or platform.machine()}, {os.cpu_count()} cores"
+    try:
+        import torch
+
+        if torch.cuda.is_available():
+            machine += f", {torch.cuda.get_device_name(0)}"
+    except ImportError:
+        pass
+    date = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    figdir = path.parent / "results"
+    lines = [
+        "# Reproduction report",
+        "",
+        f"Written by `{cmdline}` on {date}. Budget **{runner.budget_name}**; machine: {machine};",
+        f"wall time {report['seconds'] / 60:.1f} min. Every number below comes from this run.",
+        "",
+    ]
+    if runner.budget_name == "smoke":
+        lines += [
+            "> **Smoke budget**: a few training steps and one episode per cell. It checks that the whole",
+            "> protocol runs; its numbers are **not** results. Run `--budget cpu` or `--budget gpu`.",
+            "",
+        ]
+    lines += [
+        "Budget: " + ", ".join(f"{k}={v}" for k, v in asdict(b).items() if k != "extra_train") + ".",
+        "",
+        "Our suite is PyBullet (Franka Panda, procedural fixtures), **not RLBench**: the paper's figures are",
+        "shown beside ours for orientation only; they are a different benchmark.",
+        "",
+    ]
+    rec = report.get("recon") or {}
+    if rec:
+        lines += ["## Reconstruction (Table II layout): held-out episodes, novel views", ""]
+        lines += [
+            "| task | view | PSNR ↑ | SSIM ↑ | LPIPS ↓ | paper PSNR | paper SSIM | paper LPIPS |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for task, m in rec.items():
+            for when, paper_key in (("current", "now"), ("future", "future")):
+                p = PAPER_RECON.get(task, {}).get(paper_key, (None, None, None))
+                lines.append(
+                    f"| {task} | {when} | {_fmt(m.get(f'{when}_psnr'), 2)} | {_fmt(m.get(f'{when}_ssim'), 3)} | "
+                    f"{_fmt(m.get(f'{when}_lpips'), 3)} | {_fmt(p[0], 2)} | {_fmt(p[1], 3)} | {_fmt(p[2], 3)} |"
+                )
+        n = next(iter(rec.values())).get("pairs")
+        lines += [
+            "",
+            f"Pairs evaluated per task: {n}. LPIPS is – when the VGG weights are not in the local torch cache.",
+            "",
+        ]
+        shown = [t for t in rec if (figdir / f"renders_{t}").is_dir()]
+        for t in shown:
+            pngs = sorted((figdir / f"renders_{t}").glob("*.png"))[:1]
+            for png in pngs:
+                lines.append(f"![{t} current and future renders]({png.relative_to(path.parent)})")
+        lines.append("")
+    suc = report.get("success") or {}
+    if suc:
+        lines += ["## Success rates (Table I layout), % over unseen seeds", ""]
+        head = "| method | " + " | ".join(suc) + " | avg |"
+        lines += [head, "|" + "---|" * (len(suc) + 2)]
+        for m, label in METHODS:
+            vals = [suc[t].get(m, {}).get("pc_success") for t in suc]
+            got = [v for v in vals if v is not None]
+            avg = sum(got) / len(got) if got else None
+            lines.append(f"| {label} | " + " | ".join(_fmt(v) for v in vals) + f" | {_fmt(avg)} |")
+        lines += ["", "Paper (RLBench, 20 demos, 100 test poses per task):", ""]
+        lines += [head, "|" + "---|" * (len(suc) + 2)]
+        for m, label in METHODS:
+            if m in PAPER_SUCCESS:
+                vals = [PAPER_SUCCESS[m].get(t) for t in suc]
+                lines.append(f"| {label} | " + " | ".join(_fmt(v) for v in vals) + " | |")
+        n_ep = next(iter(suc.values())).get("gaf", {}).get("n_episodes")
+        lines += ["", f"Episodes per cell: {n_ep}; demos per task for training: {b.demos}.", ""]
+        plot_success(suc, figdir / "success.png")
+        lines += ["![success rates](results/success.png)", ""]
+    mt = report.get("multitask") or {}
+    if mt:
+        lines += ["## Multi-task: one GAF policy trained on " + ", ".join(mt), ""]
+        lines += ["| | " + " | ".join(mt) + " | avg |", "|" + "---|" * (len(mt) + 2)]
+        vals = [mt[t]["pc_success"] for t in mt]
+        lines.append(
+            "| GAF (ours, this run) | "
+            + " | ".join(_fmt(v) for v in vals)
+            + f" | {_fmt(sum(vals) / len(vals))} |"
+        )
+        if list(mt) == MULTI_TASKS:
+            for m in ("diffusion", "gaf"):
+                lines.append(
+                    f"| paper {m} (RLBench) | " + " | ".join(str(v) for v in PAPER_MULTI[m]) + " | |"
+                )
+        lines.append("")
+    sp = report.get("spatial")
+    if sp and sp.get("cells"):
+        plot_spatial(sp, figdir / "spatial.png")
+        lines += [f"## Spatial generalisation: {sp['task']}", ""]
+        for m in sorted({c["method"] for c in sp["cells"]}):
+            cells = [c for c in sp["cells"] if c["method"] == m]
+            lines.append(f"- {m}: {sum(c['success'] for c in cells)}/{len(cells)} grid positions succeeded")
+        lines += ["", "![spatial generalisation](results/spatial.png)", ""]
+    if report["errors"]:
+        lines += ["## Steps that failed", ""]
+        lines += [f"- `{k}`: {v}" for k, v in report["errors"].items()]
+        lines.append("")
+    lines += ["## Commands this run executed", "", "```"]
+    lines += runner.commands or ["(all steps were cached from an earlier run of the same budget)"]
+    lines += ["```", ""]
+    path.write_text("\n".join(lines))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--budget", choices=list(BUDGETS), required=True)
+    ap.add_argument("--out", type=Path, default=None, help="working folder (default runs/reproduce-<budget>)")
+    ap.add_argument("--results", type=Path, default=REPO / "docs" / "results.md", help="report to write")
+    ap.add_argument("--sections", default="success,recon,multitask,spatial", help="comma-separated subset")
+    ap.add_argument("--fresh", action="store_true", help="ignore results cached by an earlier run")
+    args = ap.parse_args(argv)
+    out = args.out or REPO / "runs" / f"reproduce-{args.budget}"
+    runner = Runner(args.budget, out, args.fresh)
+    sections = [s.strip() for s in args.sections.split(",") if s.strip()]
+    report = runner.run(sections)
+    cmdline = "python scripts/reproduce.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    args.results.parent.mkdir(parents=True, exist_ok=True)
+    write_report(report, runner, args.results, cmdline)
+    (out / "report.json").write_text(json.dumps(report, indent=1, default=str) + "\n")
+    print(
+        f"wrote {args.results}" + (f" ({len(report['errors'])} step(s) failed)" if report["errors"] else "")
+    )
+    return 1 if report["errors"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
