@@ -167,14 +167,14 @@ class Demo:
         return str(ckpt)
 
     def render_predictions(self) -> str:
-        from gafmodel.predictions import save_prediction_renders
+        from gafmodel.evaluation import save_prediction_renders
 
         _paths, metrics = save_prediction_renders(
             self.state.made["world_model"], self.state.made["dataset"], self.out / "renders"
         )
         self.state.made["renders"] = self.out / "renders"
         self.state.figures["world_model"] = metrics
-        return ", ".join(f"{k} {v:.2f}" for k, v in metrics.items() if isinstance(v, float))
+        return ", ".join(f"{k} {v:.2f}" for k, v in metrics.items() if isinstance(v, float)) + f" ({_paths[0]})"
 
     def train_refiner(self) -> str:
         ckpt = self._train(
@@ -217,7 +217,7 @@ class Demo:
             ("validate", self.validate, None),
             ("contact sheet", self.contact_sheet, None),
             ("train world model", self.train_world_model, "lerobot_policy_gaf"),
-            ("render current and future", self.render_predictions, "gafmodel.predictions"),
+            ("render current and future", self.render_predictions, "gafmodel.evaluation"),
             ("train refiner", self.train_refiner, "lerobot_policy_gaf"),
             ("evaluate", self.evaluate, "lerobot_env_gaf"),
         ]

@@ -30,18 +30,14 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from overfit_world_model import WHITE, make_model, rig_pose, save_picture, scene_depth, train_step
+from overfit_world_model import make_model, rig_pose, scene_depth, train_step
 
-from gafmodel import geometry as geo
 from gafmodel.config import GafModelConfig
-from gafmodel.init_action import init_action
+from gafmodel.evaluation import as_float, evaluate_pairs, save_picture
 from gafmodel.losses import GafLoss, load_lpips
-from gafmodel.metrics import image_metrics, mean_metrics, psnr
 from gafmodel.world_model import (
     DEFAULT_INPUT_CAMERAS,
     GaussianActionField,
-    PairBatch,
-    render_targets,
     split_pair,
 )
 
@@ -70,82 +66,12 @@ def cache_pairs(pairs: Any, indices: Sequence[int]) -> list[dict[str, torch.Tens
     return out
 
 
-def as_float(sample: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    return {**sample, "images": sample["images"].float() / 255.0}
-
-
 def collate(samples: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
     return {
         k: torch.stack([as_float(s)[k] for s in samples])
         for k in samples[0]
         if isinstance(samples[0][k], torch.Tensor)
     }
-
-
-def ee_pose(state: torch.Tensor) -> torch.Tensor:
-    """``T_world_from_ee (..., 4, 4)`` from the state's position (m) and quaternion x, y, z, w."""
-    return geo.pose_to_matrix(state[..., :3].double(), state[..., 3:7].double())
-
-
-@torch.no_grad()
-def evaluate_pairs(
-    model: GaussianActionField,
-    samples: Sequence[dict[str, torch.Tensor]],
-    camera_names: Sequence[str],
-    lpips_net: torch.nn.Module | None,
-    n_steps: int = 8,
-) -> tuple[dict[str, Any], list[dict[str, Any]], tuple[PairBatch, torch.Tensor] | None]:
-    """Mean and per-pair metrics on ``samples``; also the first pair's batch and renders (for a picture)."""
-    model.eval()
-    rows: list[dict[str, Any]] = []
-    per_cam: dict[str, list[torch.Tensor]] = {}
-    first = None
-    for s in samples:
-        batch = split_pair(as_float(s), camera_names)
-        g = model(batch.inputs, batch.K_inputs)
-        rendered, _ = render_targets(g, batch, background=WHITE)
-        rendered = rendered.clamp(0, 1)
-        row: dict[str, Any] = {"episode": int(s["episode_index"]), "frame": int(s["frame_index"])}
-        for i, when in enumerate(("now", "future")):
-            m = image_metrics(rendered[:, i], batch.targets[:, i], lpips_net)
-            for k, v in m.items():
-                row[f"{k}_{when}"] = None if v is None else float(v.mean())
-        # Static baseline: the current Gaussians rendered into the t + dt targets (no motion).
-        H, W = batch.targets.shape[-2:]
-        T_w_c1 = geo.invert_transform(batch.T_cam_from_world_inputs[:, 0])
-        T = batch.T_cam_from_world_targets[:, 1] @ T_w_c1[:, None]
-        static, _, _ = g.render(batch.K_targets[:, 1], T, H, W, background=WHITE)
-        row["psnr_future_static"] = float(
-            psnr(static.permute(0, 1, 4, 2, 3).clamp(0, 1), batch.targets[:, 1]).mean()
-        )
-        # Init action vs the recorded end-effector motion.
-        if batch.masks_inputs is not None and "state" in s and int(batch.masks_inputs.sum()) >= 3:
-            T_ee = ee_pose(s["state"][0])[None]
-            T_ee_next = ee_pose(s["state"][1])[None]
-            try:
-                steps = init_action(g, batch.masks_inputs, T_ee, T_w_c1.double(), n_steps=n_steps)
-            except ValueError:
-                steps = None
-            if steps is not None:
-                d = steps[0, -1].double()
-                row["init_action_trans_mm"] = float((d[:3, 3] - T_ee_next[0, :3, 3]).norm() * 1e3)
-                row["init_action_rot_deg"] = float(
-                    torch.rad2deg(geo.rotation_angle(d[:3, :3] @ T_ee_next[0, :3, :3].T))
-                )
-                row["ee_motion_mm"] = float((T_ee_next[0, :3, 3] - T_ee[0, :3, 3]).norm() * 1e3)
-        rows.append(row)
-        p = psnr(rendered, batch.targets)[0]  # (2, M)
-        for j, name in enumerate(batch.target_names):
-            per_cam.setdefault(name, []).append(p[:, j])
-        if first is None:
-            first = (batch, rendered)
-    keys = sorted({k for r in rows for k in r if k not in ("episode", "frame")})
-    mean = mean_metrics([{k: r.get(k) for k in keys} for r in rows])
-    mean["psnr_per_camera"] = {  # type: ignore[assignment]
-        name: {"now": float(torch.stack(v)[:, 0].mean()), "future": float(torch.stack(v)[:, 1].mean())}
-        for name, v in per_cam.items()
-    }
-    return mean, rows, first
 
 
 def train(

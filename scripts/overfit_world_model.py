@@ -31,11 +31,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from gafmodel import geometry as geo
 from gafmodel.config import GafModelConfig
+from gafmodel.evaluation import WHITE, save_picture
 from gafmodel.losses import GafLoss
 from gafmodel.metrics import pair_metrics
 from gafmodel.world_model import (
@@ -45,9 +45,6 @@ from gafmodel.world_model import (
     render_targets,
     split_pair,
 )
-
-WHITE = torch.ones(3)
-
 
 # --------------------------------------------------------------------------------------------------
 # Data
@@ -351,30 +348,6 @@ def overfit(
 
 # --------------------------------------------------------------------------------------------------
 # Picture
-
-
-def save_picture(path: str | Path, batch: PairBatch, rendered: torch.Tensor, index: int = 0) -> Path:
-    """PNG grid: rows target now / rendered now / target future / rendered future; columns = targets."""
-    from PIL import Image, ImageDraw
-
-    t, r = batch.targets[index], rendered[index]  # (2, M, 3, H, W)
-    rows = [t[0], r[0], t[1], r[1]]
-    labels = ["target t", "render t", "target t+dt", "render t+dt"]
-    M, _, H, W = t[0].shape
-    pad_left, pad_top = 90, 16
-    canvas = Image.new("RGB", (pad_left + M * W, pad_top + 4 * H), "white")
-    draw = ImageDraw.Draw(canvas)
-    for j, name in enumerate(batch.target_names):
-        draw.text((pad_left + j * W + 3, 2), name, fill="black")
-    for i, (row, label) in enumerate(zip(rows, labels, strict=True)):
-        draw.text((4, pad_top + i * H + H // 2 - 6), label, fill="black")
-        for j in range(M):
-            arr = (row[j].permute(1, 2, 0).clamp(0, 1).cpu().numpy() * 255).round().astype(np.uint8)
-            canvas.paste(Image.fromarray(arr), (pad_left + j * W, pad_top + i * H))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    canvas.save(path)
-    return path
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:

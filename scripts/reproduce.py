@@ -287,7 +287,7 @@ class Runner:
         return res
 
     def reconstruction(self, task: str) -> dict[str, Any]:
-        from gafmodel.predictions import evaluate_world_model, save_prediction_renders
+        from gafmodel.evaluation import evaluate_checkpoint, save_prediction_renders
 
         wm = self.out / "train" / f"{task}_world_model" / "checkpoints" / "last" / "pretrained_model"
         if not wm.is_dir():
@@ -296,7 +296,7 @@ class Runner:
                 f"{task}_world_model", data, self.gaf_policy_args("world_model"), self.b.world_model_steps
             )
         test = self.dataset(f"{task}_test", [self.demos(task, "test")])
-        metrics = evaluate_world_model(wm, test, max_pairs=64 if self.budget_name != "gpu" else None)
+        metrics = evaluate_checkpoint(wm, test, max_pairs=64 if self.budget_name != "gpu" else None)
         save_prediction_renders(wm, test, REPO / "docs" / "results" / f"renders_{task}")
         return metrics
 

@@ -1,0 +1,196 @@
+"""Evaluate a GAF world model: held-out pair metrics and pictures of rendered vs target views.
+
+Used by ``scripts/eval_world_model.py``, ``scripts/overfit_world_model.py``, ``gafdata demo`` and
+``scripts/reproduce.py``. :func:`evaluate_checkpoint` and :func:`save_prediction_renders` take a GAF
+policy checkpoint (a ``pretrained_model`` folder written by ``lerobot-train --policy.type=gaf``) and a
+frame-pair dataset.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from gafmodel import geometry as geo
+from gafmodel.init_action import init_action
+from gafmodel.metrics import image_metrics, mean_metrics, psnr
+from gafmodel.world_model import (
+    DEFAULT_INPUT_CAMERAS,
+    GaussianActionField,
+    PairBatch,
+    render_targets,
+    split_pair,
+)
+
+#: The simulator's background: renders composite over white like the targets.
+WHITE = torch.ones(3)
+
+
+def as_float(sample: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {**sample, "images": sample["images"].float() / 255.0}
+
+
+def ee_pose(state: torch.Tensor) -> torch.Tensor:
+    """``T_world_from_ee (..., 4, 4)`` from the state's position (m) and quaternion x, y, z, w."""
+    return geo.pose_to_matrix(state[..., :3].double(), state[..., 3:7].double())
+
+
+@torch.no_grad()
+def evaluate_pairs(
+    model: GaussianActionField,
+    samples: Sequence[dict[str, torch.Tensor]],
+    camera_names: Sequence[str],
+    lpips_net: torch.nn.Module | None,
+    n_steps: int = 8,
+    input_cameras: Sequence[str] | None = None,
+) -> tuple[dict[str, Any], list[dict[str, Any]], tuple[PairBatch, torch.Tensor] | None]:
+    """Mean and per-pair metrics on ``samples``; also the first pair's batch and renders (for a picture).
+
+    ``input_cameras`` default to :data:`gafmodel.world_model.DEFAULT_INPUT_CAMERAS`; targets are the rest.
+    """
+    model.eval()
+    rows: list[dict[str, Any]] = []
+    per_cam: dict[str, list[torch.Tensor]] = {}
+    first = None
+    for s in samples:
+        batch = split_pair(as_float(s), camera_names, input_cameras or DEFAULT_INPUT_CAMERAS)
+        g = model(batch.inputs, batch.K_inputs)
+        rendered, _ = render_targets(g, batch, background=WHITE)
+        rendered = rendered.clamp(0, 1)
+        row: dict[str, Any] = {"episode": int(s["episode_index"]), "frame": int(s["frame_index"])}
+        for i, when in enumerate(("now", "future")):
+            m = image_metrics(rendered[:, i], batch.targets[:, i], lpips_net)
+            for k, v in m.items():
+                row[f"{k}_{when}"] = None if v is None else float(v.mean())
+        # Static baseline: the current Gaussians rendered into the t + dt targets (no motion).
+        H, W = batch.targets.shape[-2:]
+        T_w_c1 = geo.invert_transform(batch.T_cam_from_world_inputs[:, 0])
+        T = batch.T_cam_from_world_targets[:, 1] @ T_w_c1[:, None]
+        static, _, _ = g.render(batch.K_targets[:, 1], T, H, W, background=WHITE)
+        row["psnr_future_static"] = float(
+            psnr(static.permute(0, 1, 4, 2, 3).clamp(0, 1), batch.targets[:, 1]).mean()
+        )
+        # Init action vs the recorded end-effector motion.
+        if batch.masks_inputs is not None and "state" in s and int(batch.masks_inputs.sum()) >= 3:
+            T_ee = ee_pose(s["state"][0])[None]
+            T_ee_next = ee_pose(s["state"][1])[None]
+            try:
+                steps = init_action(g, batch.masks_inputs, T_ee, T_w_c1.double(), n_steps=n_steps)
+            except ValueError:
+                steps = None
+            if steps is not None:
+                d = steps[0, -1].double()
+                row["init_action_trans_mm"] = float((d[:3, 3] - T_ee_next[0, :3, 3]).norm() * 1e3)
+                row["init_action_rot_deg"] = float(
+                    torch.rad2deg(geo.rotation_angle(d[:3, :3] @ T_ee_next[0, :3, :3].T))
+                )
+                row["ee_motion_mm"] = float((T_ee_next[0, :3, 3] - T_ee[0, :3, 3]).norm() * 1e3)
+        rows.append(row)
+        p = psnr(rendered, batch.targets)[0]  # (2, M)
+        for j, name in enumerate(batch.target_names):
+            per_cam.setdefault(name, []).append(p[:, j])
+        if first is None:
+            first = (batch, rendered)
+    keys = sorted({k for r in rows for k in r if k not in ("episode", "frame")})
+    mean = mean_metrics([{k: r.get(k) for k in keys} for r in rows])
+    mean["psnr_per_camera"] = {  # type: ignore[assignment]
+        name: {"now": float(torch.stack(v)[:, 0].mean()), "future": float(torch.stack(v)[:, 1].mean())}
+        for name, v in per_cam.items()
+    }
+    return mean, rows, first
+
+
+def save_picture(path: str | Path, batch: PairBatch, rendered: torch.Tensor, index: int = 0) -> Path:
+    """PNG grid: rows target now / rendered now / target future / rendered future; columns = targets."""
+    from PIL import Image, ImageDraw
+
+    t, r = batch.targets[index], rendered[index]  # (2, M, 3, H, W)
+    rows = [t[0], r[0], t[1], r[1]]
+    labels = ["target t", "render t", "target t+dt", "render t+dt"]
+    M, _, H, W = t[0].shape
+    pad_left, pad_top = 90, 16
+    canvas = Image.new("RGB", (pad_left + M * W, pad_top + 4 * H), "white")
+    draw = ImageDraw.Draw(canvas)
+    for j, name in enumerate(batch.target_names):
+        draw.text((pad_left + j * W + 3, 2), name, fill="black")
+    for i, (row, label) in enumerate(zip(rows, labels, strict=True)):
+        draw.text((4, pad_top + i * H + H // 2 - 6), label, fill="black")
+        for j in range(M):
+            arr = (row[j].permute(1, 2, 0).clamp(0, 1).cpu().numpy() * 255).round().astype(np.uint8)
+            canvas.paste(Image.fromarray(arr), (pad_left + j * W, pad_top + i * H))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    canvas.save(path)
+    return path
+
+
+def load_policy_world_model(checkpoint: str | Path) -> tuple[GaussianActionField, Any]:
+    """The world model and config of a GAF policy checkpoint (a ``pretrained_model`` folder or repo id)."""
+    from lerobot_policy_gaf.modeling_gaf import GafPolicy
+
+    policy = GafPolicy.from_pretrained(str(checkpoint))
+    if policy.gaf is None:
+        from gafdata.errors import GafDataError
+
+        raise GafDataError(f"{checkpoint}: this GAF checkpoint has no world model (use_world_model=false)")
+    policy.eval()
+    return policy.gaf, policy.config
+
+
+def _pair_subset(n_pairs: int, max_pairs: int | None) -> list[int]:
+    if max_pairs is None or n_pairs <= max_pairs:
+        return list(range(n_pairs))
+    return sorted({round(i) for i in np.linspace(0, n_pairs - 1, max_pairs)})
+
+
+@torch.no_grad()
+def evaluate_checkpoint(
+    checkpoint: str | Path, dataset: str | Path, max_pairs: int | None = 64, lpips: bool = True
+) -> dict[str, Any]:
+    """PSNR / SSIM / LPIPS of current and future views of a GAF checkpoint on the pairs of ``dataset``.
+
+    The inputs are the checkpoint's ``world_model_cameras`` at t; the targets every other camera of the
+    dataset at t and t + Δt. Returns ``{"current_psnr", "current_ssim", "current_lpips", "future_psnr",
+    ..., "pairs"}`` (LPIPS None when the VGG weights are not on disk).
+    """
+    from gafdata.pairs import FramePairs
+    from gafmodel.losses import load_lpips
+
+    model, cfg = load_policy_world_model(checkpoint)
+    pairs = FramePairs(dataset, dt_frames=cfg.dt_frames)
+    samples = [pairs[i] for i in _pair_subset(len(pairs), max_pairs)]
+    mean, _, _ = evaluate_pairs(
+        model, samples, pairs.cameras, load_lpips() if lpips else None, input_cameras=cfg.world_model_cameras
+    )
+    out: dict[str, Any] = {"pairs": len(samples)}
+    for when, key in (("current", "now"), ("future", "future")):
+        for m in ("psnr", "ssim", "lpips"):
+            out[f"{when}_{m}"] = mean.get(f"{m}_{key}")
+    out["future_psnr_static"] = mean.get("psnr_future_static")
+    return out
+
+
+@torch.no_grad()
+def save_prediction_renders(
+    checkpoint: str | Path, dataset: str | Path, out_dir: str | Path, n_pictures: int = 2
+) -> tuple[list[Path], dict[str, Any]]:
+    """Pictures of rendered vs target views (current and future) for a few pairs, and their metrics."""
+    from gafdata.pairs import FramePairs
+
+    model, cfg = load_policy_world_model(checkpoint)
+    pairs = FramePairs(dataset, dt_frames=cfg.dt_frames)
+    idx = _pair_subset(len(pairs), n_pictures)
+    samples = [pairs[i] for i in idx]
+    mean, rows, _ = evaluate_pairs(model, samples, pairs.cameras, None, input_cameras=cfg.world_model_cameras)
+    paths = []
+    for s, row in zip(samples, rows, strict=True):
+        batch = split_pair(as_float(s), pairs.cameras, cfg.world_model_cameras)
+        rendered, _ = render_targets(model(batch.inputs, batch.K_inputs), batch, background=WHITE)
+        name = f"episode{row['episode']:03d}_frame{row['frame']:04d}.png"
+        paths.append(save_picture(Path(out_dir) / name, batch, rendered.clamp(0, 1)))
+    metrics = {f"{m}_{w}": mean.get(f"{m}_{w}") for m in ("psnr", "ssim") for w in ("now", "future")}
+    return paths, metrics
