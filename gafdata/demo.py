@@ -31,12 +31,14 @@ class DemoConfig:
 
     out: Path = Path("runs/demo")
     task: str = "push_button"
-    episodes: int = 6
+    episodes: int = 8
     seed: int = 0
-    world_model_steps: int = 60
-    refiner_steps: int = 150
+    world_model_steps: int = 150
+    refiner_steps: int = 300
     batch_size: int = 2
-    eval_episodes: int = 2
+    eval_episodes: int = 4
+    image_size: int = 128
+    n_novel: int = 4
     overwrite: bool = False
 
 
@@ -92,6 +94,7 @@ class Demo:
             _gafdata(
                 "sim", "--task", self.cfg.task, "--episodes", str(self.cfg.episodes),
                 "--seed", str(self.cfg.seed), "--out", str(demos), "--workers", "2",
+                "--size", f"{self.cfg.image_size}x{self.cfg.image_size}", "--novel", str(self.cfg.n_novel),
             ),
             self.logs / "simulate.log",
             "check that pybullet imports: .venv/bin/python -c 'import pybullet'",
@@ -161,8 +164,14 @@ class Demo:
             raise GafDataError(f"lerobot-train finished but wrote no checkpoint at {ckpt}")
         return ckpt
 
+    @staticmethod
+    def _schedule(steps: int, lr: float) -> list[str]:
+        """A short run needs a short warm-up (the policy's default is 500 steps) and a larger lr."""
+        return [f"--policy.optimizer_lr={lr}", f"--policy.scheduler_warmup_steps={max(1, steps // 10)}"]
+
     def train_world_model(self) -> str:
-        ckpt = self._train("world_model", self.cfg.world_model_steps, [])
+        steps = self.cfg.world_model_steps
+        ckpt = self._train("world_model", steps, self._schedule(steps, 2e-4))
         self.state.made["world_model"] = ckpt
         return str(ckpt)
 
@@ -177,8 +186,11 @@ class Demo:
         return ", ".join(f"{k} {v:.2f}" for k, v in metrics.items() if isinstance(v, float)) + f" ({_paths[0]})"
 
     def train_refiner(self) -> str:
+        steps = self.cfg.refiner_steps
         ckpt = self._train(
-            "refiner", self.cfg.refiner_steps, [f"--policy.world_model_path={self.state.made['world_model']}"]
+            "refiner",
+            steps,
+            [f"--policy.world_model_path={self.state.made['world_model']}", *self._schedule(steps, 3e-4)],
         )
         self.state.made["refiner"] = ckpt
         return str(ckpt)
@@ -193,6 +205,9 @@ class Demo:
             "--policy.device=cpu",
             "--env.type=gaf_pybullet",
             f"--env.task={self.cfg.task}",
+            f"--env.observation_width={self.cfg.image_size}",
+            f"--env.observation_height={self.cfg.image_size}",
+            f"--env.n_novel={self.cfg.n_novel}",
             f"--eval.n_episodes={self.cfg.eval_episodes}",
             "--eval.batch_size=1",
             f"--output_dir={out_dir}",

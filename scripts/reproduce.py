@@ -95,6 +95,8 @@ class Budget:
     grid: int
     grid_task: str = "push_button"
     device: str = "cpu"
+    #: Step limit of evaluation episodes (None: the task's own); the smoke budget cuts it short.
+    eval_episode_length: int | None = None
     extra_train: list[str] = field(default_factory=list)
 
 
@@ -102,7 +104,7 @@ BUDGETS: dict[str, Budget] = {
     "smoke": Budget(
         tasks=["push_button"], recon_tasks=["push_button"], multi_tasks=["push_button", "close_laptop"],
         demos=1, test_demos=1, eval_seeds=1, world_model_steps=2, refiner_steps=2, diffusion_steps=2,
-        batch_size=2, model_size="tiny", image_size=32, n_novel=1, grid=2,
+        batch_size=2, model_size="tiny", image_size=32, n_novel=1, grid=2, eval_episode_length=8,
         extra_train=["--policy.lpips_weight=0"],
     ),
     "cpu": Budget(
@@ -126,8 +128,9 @@ class StepFailed(RuntimeError):
 
 
 class Runner:
-    def __init__(self, budget_name: str, out: Path, fresh: bool):
+    def __init__(self, budget_name: str, out: Path, fresh: bool, figdir: Path):
         self.budget_name = budget_name
+        self.figdir = figdir  # pictures referenced by the report
         self.b = BUDGETS[budget_name]
         self.out = out
         if fresh and out.exists():
@@ -218,8 +221,14 @@ class Runner:
         return ckpt
 
     def gaf_policy_args(self, stage: str, extra: list[str] | None = None) -> list[str]:
+        steps = self.b.world_model_steps if stage == "world_model" else self.b.refiner_steps
+        lr = 2e-4 if stage == "world_model" else 3e-4
+        warmup = max(1, min(500, steps // 10))
+        if self.budget_name == "gpu":  # the paper's: lr 2e-5 with 125 warm-up steps; refiner 1e-4 with 500
+            lr, warmup = (2e-5, 125) if stage == "world_model" else (1e-4, 500)
         return [
             "--policy.type=gaf", f"--policy.stage={stage}", f"--policy.model_size={self.b.model_size}",
+            f"--policy.optimizer_lr={lr}", f"--policy.scheduler_warmup_steps={warmup}",
             *self.b.extra_train, *(extra or []),
         ]  # fmt: skip
 
@@ -227,7 +236,7 @@ class Runner:
         """LeRobot's diffusion policy from scratch (no ImageNet download), crops fitted to the image size."""
         crop = int(self.b.image_size * 0.875)
         return [
-            "--policy.type=diffusion", "--policy.pretrained_backbone_weights=null",
+            "--policy.type=diffusion", "--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true",
             f"--policy.crop_shape=[{crop},{crop}]",
         ]  # fmt: skip
 
@@ -245,6 +254,7 @@ class Runner:
                 [str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", f"--policy.device={b.device}",
                  "--env.type=gaf_pybullet", f"--env.task={task}", f"--env.observation_width={b.image_size}",
                  f"--env.observation_height={b.image_size}", f"--env.n_novel={b.n_novel}", *env_extra,
+                 *([f"--env.episode_length={b.eval_episode_length}"] if b.eval_episode_length else []),
                  f"--eval.n_episodes={episodes}", "--eval.batch_size=1", f"--output_dir={out}", f"--seed={seed}"],
             )  # fmt: skip
         d = json.loads(info.read_text())
@@ -297,7 +307,7 @@ class Runner:
             )
         test = self.dataset(f"{task}_test", [self.demos(task, "test")])
         metrics = evaluate_checkpoint(wm, test, max_pairs=64 if self.budget_name != "gpu" else None)
-        save_prediction_renders(wm, test, REPO / "docs" / "results" / f"renders_{task}")
+        save_prediction_renders(wm, test, self.figdir / f"renders_{task}")
         return metrics
 
     def multitask(self) -> dict[str, Any]:
@@ -591,7 +601,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fresh", action="store_true", help="ignore results cached by an earlier run")
     args = ap.parse_args(argv)
     out = args.out or REPO / "runs" / f"reproduce-{args.budget}"
-    runner = Runner(args.budget, out, args.fresh)
+    runner = Runner(args.budget, out, args.fresh, figdir=args.results.parent / "results")
     sections = [s.strip() for s in args.sections.split(",") if s.strip()]
     report = runner.run(sections)
     cmdline = "python scripts/reproduce.py " + " ".join(argv if argv is not None else sys.argv[1:])

@@ -19,6 +19,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--world-model-steps", type=int, default=d.world_model_steps, help="lerobot-train steps")
     p.add_argument("--refiner-steps", type=int, default=d.refiner_steps, help="lerobot-train steps")
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes, help="lerobot-eval rollouts")
+    p.add_argument("--size", type=int, default=d.image_size, help="camera image size in pixels (square)")
+    p.add_argument("--novel", type=int, default=d.n_novel, help="novel-view cameras in the rig")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--overwrite", action="store_true", help="replace --out if it is not empty")
 
@@ -34,6 +36,8 @@ def run(args: argparse.Namespace) -> int:
         world_model_steps=args.world_model_steps,
         refiner_steps=args.refiner_steps,
         eval_episodes=args.eval_episodes,
+        image_size=args.size,
+        n_novel=args.novel,
         overwrite=args.overwrite,
     )
     return Demo(cfg).run()

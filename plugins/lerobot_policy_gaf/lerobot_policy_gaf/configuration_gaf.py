@@ -66,6 +66,7 @@ class GafConfig(PreTrainedConfig):
             the rendered gripper points moved by the predicted D) or ``eps`` (from the predicted noise).
         lpips_weight: LPIPS (VGG) weight of the world-model loss (paper 0.05; skipped if weights absent).
         render_backend: renderer backend for GAF (``auto``: gsplat on CUDA, torch otherwise).
+        render_background: RGB in [0, 1] composited behind the Gaussians (the simulator's is white).
         optimizer_lr: None = the stage's default (2e-5 world model, 1e-4 refiner).
         backbone_lr_scale: GAF backbone learning rate relative to its heads (paper 0.1).
         optimizer_weight_decay, optimizer_grad_clip_norm, scheduler_warmup_steps: AdamW + cosine.
@@ -94,6 +95,7 @@ class GafConfig(PreTrainedConfig):
     refiner_x0_source: str = "points"
     lpips_weight: float = 0.05
     render_backend: str = "auto"
+    render_background: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0])
     optimizer_lr: float | None = None
     backbone_lr_scale: float = 0.1
     optimizer_weight_decay: float = 1e-2

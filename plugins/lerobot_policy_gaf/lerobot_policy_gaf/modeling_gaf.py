@@ -134,6 +134,25 @@ class GafPolicy(PreTrainedPolicy):
         self._executor: ThreadPoolExecutor | None = None
         self.reset()
 
+    # -- Hub ----------------------------------------------------------------------------------------
+    def generate_model_card(
+        self,
+        dataset_repo_id: str,
+        model_type: str,
+        license: str | None,
+        tags: list[str] | None,
+        cfg: Any = None,
+        dataset_meta: Any = None,
+    ) -> Any:
+        """The gaf model card (``cards/model_card.md``) for ``lerobot-train --policy.push_to_hub``.
+
+        LeRobot's default validates the card against huggingface.co; ours is rendered offline and
+        carries the architecture, training data and steps.
+        """
+        from gafdata.cards import policy_model_card
+
+        return policy_model_card(self, cfg, repo_id=getattr(self.config, "repo_id", None))
+
     # -- loading -------------------------------------------------------------------------------------
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path: str | Path, **kwargs: Any) -> GafPolicy:  # type: ignore[override]
@@ -266,7 +285,8 @@ class GafPolicy(PreTrainedPolicy):
             cfg.target_cameras,
         )
         g = self.gaf(pair.inputs, pair.K_inputs)
-        rendered, _ = render_targets(g, pair, backend=cfg.render_backend)
+        background = torch.tensor(cfg.render_background, dtype=pair.targets.dtype, device=pair.targets.device)
+        rendered, _ = render_targets(g, pair, background=background, backend=cfg.render_backend)
         pad = batch.get(IMAGE_PREFIX + cfg.world_model_cameras[0] + "_is_pad")
         future_ok = (~pad[:, 1].bool()) if pad is not None else torch.ones(images.shape[0], dtype=torch.bool)
         future_ok = future_ok.to(rendered.device)
@@ -321,7 +341,10 @@ class GafPolicy(PreTrainedPolicy):
         g, _, T_wm, _ = gauss if gauss is not None else self._gaussians(batch)
         T_cam_from_cam0 = inp.T_cam_from_world @ invert_transform(T_wm[:, 0])[:, None]
         H, W = inp.images.shape[-2:]
-        rgb, _, _ = g.future().render(inp.K, T_cam_from_cam0, H, W, backend=self.config.render_backend)
+        background = torch.tensor(self.config.render_background, dtype=inp.K.dtype, device=inp.K.device)
+        rgb, _, _ = g.future().render(
+            inp.K, T_cam_from_cam0, H, W, background=background, backend=self.config.render_backend
+        )
         return rgb.permute(0, 1, 4, 2, 3).clamp(0, 1)
 
     def _init_action(self, g: Any, K: Tensor, T: Tensor, T_world_from_ee: Tensor, opening: Tensor) -> Tensor:

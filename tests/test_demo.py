@@ -1,0 +1,40 @@
+"""The main job end to end at the smallest sizes: `gafdata demo` runs every step and reports them."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+@pytest.mark.slow
+def test_demo_end_to_end(tmp_path):
+    out = tmp_path / "demo"
+    cmd = [
+        sys.executable, "-m", "gafdata.cli", "demo", "--out", str(out), "--episodes", "2", "--size", "32",
+        "--novel", "1", "--world-model-steps", "2", "--refiner-steps", "2", "--eval-episodes", "1",
+    ]  # fmt: skip
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    for i, step in enumerate(["simulate", "convert", "validate", "contact sheet", "train world model",
+                              "render current and future", "train refiner", "evaluate"], 1):  # fmt: skip
+        assert f"[{i}/8] {step}:" in r.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    made = summary["made"]
+    for key in ("dataset", "sheet", "world_model", "renders", "refiner", "eval"):
+        assert key in made
+    assert (out / "sheet.png").is_file() and any((out / "renders").glob("*.png"))
+    info = json.loads((out / "eval" / "eval_info.json").read_text())
+    assert 0.0 <= info["overall"]["pc_success"] <= 100.0
+    assert summary["figures"]["dataset"]["episodes"] == 2
+
+
+def test_demo_refuses_a_used_folder(tmp_path, capsys):
+    from gafdata.cli import main
+
+    (tmp_path / "x").write_text("keep me")
+    code = main(["demo", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 1 and "--overwrite" in err and (tmp_path / "x").read_text() == "keep me"
