@@ -97,6 +97,8 @@ class Budget:
     device: str = "cpu"
     #: Step limit of evaluation episodes (None: the task's own); the smoke budget cuts it short.
     eval_episode_length: int | None = None
+    #: Extra options of the diffusion baseline (the smoke budget samples with 2 DDIM steps).
+    diffusion_extra: list[str] = field(default_factory=list)
     extra_train: list[str] = field(default_factory=list)
 
 
@@ -106,6 +108,7 @@ BUDGETS: dict[str, Budget] = {
         demos=1, test_demos=1, eval_seeds=1, world_model_steps=2, refiner_steps=2, diffusion_steps=2,
         batch_size=2, model_size="tiny", image_size=32, n_novel=1, grid=2, eval_episode_length=8,
         extra_train=["--policy.lpips_weight=0"],
+        diffusion_extra=["--policy.noise_scheduler_type=DDIM", "--policy.num_inference_steps=2"],
     ),
     "cpu": Budget(
         tasks=["push_button", "close_microwave", "lift_lid"], recon_tasks=["close_microwave", "lift_lid"],
@@ -140,7 +143,8 @@ class Runner:
         self.results: dict[str, Any] = (
             json.loads(self.results_path.read_text()) if self.results_path.is_file() else {}
         )
-        self.commands: list[str] = []
+        # Every command of this budget's runs, kept across reruns so the report lists them all.
+        self.commands: list[str] = list(self.results.get("_commands", []))
         self.env = {
             **os.environ,
             "SVT_LOG": "1",
@@ -158,6 +162,8 @@ class Runner:
         shown = " ".join([Path(cmd[0]).name, *cmd[1:]]) if cmd[0].startswith(str(BIN)) else " ".join(cmd)
         shown = shown.replace(sys.executable, "python")
         self.commands.append(shown)
+        self.results["_commands"] = self.commands
+        self.save()
         t0 = time.perf_counter()
         print(f"  $ {shown[:160]}{' ...' if len(shown) > 160 else ''}", flush=True)
         with log.open("w") as f:
@@ -237,7 +243,7 @@ class Runner:
         crop = int(self.b.image_size * 0.875)
         return [
             "--policy.type=diffusion", "--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true",
-            f"--policy.crop_shape=[{crop},{crop}]",
+            f"--policy.crop_shape=[{crop},{crop}]", *self.b.diffusion_extra,
         ]  # fmt: skip
 
     def evaluate(
@@ -496,7 +502,7 @@ def write_report(report: dict[str, Any], runner: Runner, path: Path, cmdline: st
         "# Reproduction report",
         "",
         f"Written by `{cmdline}` on {date}. Budget **{runner.budget_name}**; machine: {machine};",
-        f"wall time {report['seconds'] / 60:.1f} min. Every number below comes from this run.",
+        f"wall time of this invocation {report['seconds'] / 60:.1f} min. Every number below comes from this run.",
         "",
     ]
     if runner.budget_name == "smoke":
@@ -506,7 +512,7 @@ def write_report(report: dict[str, Any], runner: Runner, path: Path, cmdline: st
             "",
         ]
     lines += [
-        "Budget: " + ", ".join(f"{k}={v}" for k, v in asdict(b).items() if k != "extra_train") + ".",
+        "Budget: " + ", ".join(f"{k}={v}" for k, v in asdict(b).items() if not k.endswith(("_train", "_extra"))) + ".",
         "",
         "Our suite is PyBullet (Franka Panda, procedural fixtures), **not RLBench**: the paper's figures are",
         "shown beside ours for orientation only; they are a different benchmark.",
@@ -586,7 +592,13 @@ def write_report(report: dict[str, Any], runner: Runner, path: Path, cmdline: st
         lines += ["## Steps that failed", ""]
         lines += [f"- `{k}`: {v}" for k, v in report["errors"].items()]
         lines.append("")
-    lines += ["## Commands this run executed", "", "```"]
+    lines += [
+        "## Commands this run executed",
+        "",
+        "Including those of earlier invocations with the same budget and `--out`, whose finished steps were reused.",
+        "",
+        "```",
+    ]
     lines += runner.commands or ["(all steps were cached from an earlier run of the same budget)"]
     lines += ["```", ""]
     path.write_text("\n".join(lines))

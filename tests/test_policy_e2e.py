@@ -14,12 +14,16 @@ from pathlib import Path
 
 import pytest
 
+sys.path.insert(0, str(Path(__file__).parent))
+
 BIN = Path(sys.executable).parent
 pytestmark = pytest.mark.slow
 
 
-def _run(args: list[str], cwd: Path) -> str:
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+def _run(args: list[str], cwd: Path, online: bool = False) -> str:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
+    if not online:  # online: the local test Hub of tests/hub_server.py, never the internet
+        env["HF_HUB_OFFLINE"] = "1"
     proc = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
     if proc.returncode != 0:
         raise AssertionError(
@@ -28,7 +32,7 @@ def _run(args: list[str], cwd: Path) -> str:
     return proc.stdout + proc.stderr
 
 
-def _train(ds: Path, out: Path, stage: str, extra: list[str]) -> Path:
+def _train(ds: Path, out: Path, stage: str, extra: list[str], online: bool = False) -> Path:
     _run(
         [
             str(BIN / "lerobot-train"),
@@ -52,6 +56,7 @@ def _train(ds: Path, out: Path, stage: str, extra: list[str]) -> Path:
             *extra,
         ],
         ds.parent,
+        online,
     )
     ckpt = out / "checkpoints" / "last" / "pretrained_model"
     assert (ckpt / "model.safetensors").is_file() and (ckpt / "config.json").is_file()
@@ -80,25 +85,38 @@ def test_sim_convert_train_both_stages_and_eval(tmp_path):
     )
     _run([str(BIN / "gafdata"), "convert", str(demos), "--out", str(ds)], tmp_path)
     wm = _train(ds, tmp_path / "wm", "world_model", [])
-    ref = _train(ds, tmp_path / "ref", "refiner", [f"--policy.world_model_path={wm}"])
-    out = tmp_path / "eval"
-    _run(
-        [
-            str(BIN / "lerobot-eval"),
-            f"--policy.path={ref}",
-            "--env.type=gaf_pybullet",
-            "--env.task=push_button",
-            "--env.observation_width=32",
-            "--env.observation_height=32",
-            "--env.n_novel=1",
-            "--env.episode_length=8",
-            "--eval.n_episodes=1",
-            "--eval.batch_size=1",
-            "--policy.device=cpu",
-            f"--output_dir={out}",
-        ],
-        tmp_path,
-    )
+    # The refiner is pushed the LeRobot way to the local test Hub, then evaluated from its repo id.
+    from hub_server import hub_environment
+
+    with hub_environment(tmp_path / "hub", token="hf_gafE2eToken0123456789") as hub:
+        _train(
+            ds, tmp_path / "ref", "refiner",
+            [f"--policy.world_model_path={wm}", "--policy.push_to_hub=true", "--policy.repo_id=tester/gaf-e2e"],
+            online=True,
+        )  # fmt: skip
+        files = hub.files("model", "tester/gaf-e2e")
+        assert "model.safetensors" in files and "config.json" in files
+        card = files["README.md"].decode()
+        assert "gaf" in card and "| policy type | `gaf` |" in card
+        out = tmp_path / "eval"
+        _run(
+            [
+                str(BIN / "lerobot-eval"),
+                "--policy.path=tester/gaf-e2e",
+                "--env.type=gaf_pybullet",
+                "--env.task=push_button",
+                "--env.observation_width=32",
+                "--env.observation_height=32",
+                "--env.n_novel=1",
+                "--env.episode_length=8",
+                "--eval.n_episodes=1",
+                "--eval.batch_size=1",
+                "--policy.device=cpu",
+                f"--output_dir={out}",
+            ],
+            tmp_path,
+            online=True,
+        )
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
     assert 0.0 <= info["overall"]["pc_success"] <= 100.0
