@@ -31,7 +31,9 @@ WHITE = torch.ones(3)
 
 
 def as_float(sample: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    return {**sample, "images": sample["images"].float() / 255.0}
+    """The sample with float images in [0, 1] (uint8 images, as cached by the scripts, are scaled)."""
+    images = sample["images"]
+    return {**sample, "images": images.float() / 255.0 if images.dtype == torch.uint8 else images.float()}
 
 
 def ee_pose(state: torch.Tensor) -> torch.Tensor:
