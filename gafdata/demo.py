@@ -178,12 +178,12 @@ class Demo:
     def render_predictions(self) -> str:
         from gafmodel.evaluation import save_prediction_renders
 
-        _paths, metrics = save_prediction_renders(
+        paths, metrics = save_prediction_renders(
             self.state.made["world_model"], self.state.made["dataset"], self.out / "renders"
         )
         self.state.made["renders"] = self.out / "renders"
         self.state.figures["world_model"] = metrics
-        return ", ".join(f"{k} {v:.2f}" for k, v in metrics.items() if isinstance(v, float)) + f" ({_paths[0]})"
+        return ", ".join(f"{k} {v:.2f}" for k, v in metrics.items() if isinstance(v, float)) + f" ({paths[0]})"
 
     def train_refiner(self) -> str:
         steps = self.cfg.refiner_steps
