@@ -201,6 +201,13 @@ def _spec(
     )
 
 
+def _hinged_fixture(params: dict[str, float], path: Path, urdf_dir: Path) -> BodySpec:
+    """The task's fixture at its placement (x, y, yaw) with its hinge opened to ``params["angle"]``."""
+    return _spec(
+        "fixture", path, urdf_dir, (params["x"], params["y"], 0.0), params["yaw"], joints={"hinge": params["angle"]}
+    )
+
+
 # ── push_button ──────────────────────────────────────────────────────────
 
 
@@ -301,16 +308,7 @@ class CloseDoor(Task):
             extra=[fx.Box((0.02, 0.02, h * 0.5), (-0.02, self.SIDE * w * 0.85, 0.0), fx.STEEL)],
         )
         path = door.write(urdf_dir)
-        return [
-            _spec(
-                "fixture",
-                path,
-                urdf_dir,
-                (params["x"], params["y"], 0.0),
-                params["yaw"],
-                joints={"hinge": params["angle"]},
-            )
-        ]
+        return [_hinged_fixture(params, path, urdf_dir)]
 
     def setup(self, bc, uids):
         super().setup(bc, uids)
@@ -406,16 +404,7 @@ class CloseLid(Task):
 
     def bodies(self, params, urdf_dir):
         path = self._fixture().write(urdf_dir)
-        return [
-            _spec(
-                "fixture",
-                path,
-                urdf_dir,
-                (params["x"], params["y"], 0.0),
-                params["yaw"],
-                joints={"hinge": params["angle"]},
-            )
-        ]
+        return [_hinged_fixture(params, path, urdf_dir)]
 
     def setup(self, bc, uids):
         super().setup(bc, uids)
