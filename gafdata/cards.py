@@ -34,9 +34,7 @@ IMAGE_METRICS = (("psnr", "PSNR (dB)"), ("ssim", "SSIM"), ("lpips", "LPIPS"))
 def _template(name: str) -> Path:
     path = CARDS_DIR / name
     if not path.is_file():
-        raise GafDataError(
-            f"{path}: card template missing; reinstall gaf from its repository (cards/ is needed)"
-        )
+        raise GafDataError(f"{path}: card template missing; reinstall gaf from its repository (cards/ is needed)")
     return path
 
 
@@ -51,6 +49,21 @@ def _size_category(n: int) -> str:
         if n < limit:
             return label
     return "1M<n<10M" if n < 10_000_000 else "n>10M"
+
+
+_CODEC_NAMES = {"av1": "AV1", "h264": "H.264", "hevc": "HEVC", "mjpeg": "MJPEG (the recorded JPEG frames)"}
+
+
+def _storage_text(features: dict[str, Any]) -> str:
+    """``"H.264 video"``, ``"AV1 video"``, ...: the codecs LeRobot recorded in the video features' info."""
+    codecs = sorted(
+        {
+            str((ft.get("info") or {})["video.codec"])
+            for ft in features.values()
+            if ft.get("dtype") == "video" and (ft.get("info") or {}).get("video.codec")
+        }
+    )
+    return " and ".join(_CODEC_NAMES.get(c, c) for c in codecs) + " video" if codecs else "video"
 
 
 def _human_bytes(n: int) -> str:
@@ -150,7 +163,7 @@ def dataset_card_context(root: str | Path, repo_id: str) -> dict[str, Any]:
         "dt_frames": s["dt_frames"],
         "dt_seconds": f"{dt_s:.4g}" if dt_s is not None else "?",
         "episode_length": f"{length['min']} to {length['max']}" if length else "-",
-        "storage": "AV1 video" if s["storage"] == "video" else "lossless PNG images",
+        "storage": _storage_text(ds.features) if s["storage"] == "video" else "lossless PNG images",
         "masks": "yes" if s["has_masks"] else "no",
         "robot_type": info.get("robot_type") or "not recorded",
         "size": _human_bytes(_dataset_bytes(root)),
@@ -220,9 +233,7 @@ def normalise_metrics(metrics: Mapping[str, Any] | None) -> list[dict[str, str]]
         else:
             return
         n = m.get("n_episodes")
-        rows.append(
-            {"name": f"{prefix}success rate", "value": f"{_fmt(pc, 3)} %" + (f" ({n} episodes)" if n else "")}
-        )
+        rows.append({"name": f"{prefix}success rate", "value": f"{_fmt(pc, 3)} %" + (f" ({n} episodes)" if n else "")})
 
     for key, label in IMAGE_METRICS:
         if key in metrics and metrics[key] is not None:

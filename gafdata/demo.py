@@ -171,7 +171,10 @@ class Demo:
 
     def train_world_model(self) -> str:
         steps = self.cfg.world_model_steps
-        ckpt = self._train("world_model", steps, self._schedule(steps, 2e-4))
+        # From scratch (no MASt3R here): start at the rig's geometry with the table top (world z = 0 in our
+        # PyBullet scenes) as the first surface, and train the backbone at the heads' rate.
+        priors = ["--policy.prior_plane_height=0.0", "--policy.backbone_lr_scale=1.0"]
+        ckpt = self._train("world_model", steps, [*self._schedule(steps, 1e-3), *priors])
         self.state.made["world_model"] = ckpt
         return str(ckpt)
 

@@ -17,11 +17,12 @@ Example::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
 import shutil
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +43,7 @@ from gafdata.profile import (
     image_key,
     mask_key,
 )
+from gafdata.video import DEFAULT_VCODEC, EncodedFrame, normalise_vcodec, record_copied_streams
 
 log = logging.getLogger(__name__)
 
@@ -122,6 +124,34 @@ def _quiet_encoders() -> None:
         pass
 
 
+@contextlib.contextmanager
+def _embed_only_when_needed() -> Iterator[None]:
+    """Skip LeRobot's per-row embedding pass when no feature holds embeddable data.
+
+    LeRobot's ``DatasetWriter`` runs ``embed_images`` on every episode before writing its parquet rows:
+    a ``datasets`` map over the rows, one at a time, that embeds image bytes. With no image feature
+    (video cameras, no masks, no depth) every row comes back unchanged, and the pass still costs about
+    0.4 ms per frame (measured: saving a 600-frame, 3-camera video episode took 0.42 s with it and
+    0.17 s without). Inside this context, LeRobot's ``embed_images`` returns such an episode as it is,
+    and does its usual work whenever a feature needs embedding.
+    """
+    from datasets.features.features import require_storage_embed
+    from lerobot.datasets import dataset_writer
+
+    original = dataset_writer.embed_images
+
+    def embed_images(dataset: Any) -> Any:
+        if any(require_storage_embed(ft) for ft in dataset.features.values()):
+            return original(dataset)
+        return dataset
+
+    dataset_writer.embed_images = embed_images
+    try:
+        yield
+    finally:
+        dataset_writer.embed_images = original
+
+
 class FramePairWriter:
     """Write episodes of synchronised multi-camera frames into a gaf dataset (see module docstring)."""
 
@@ -146,6 +176,10 @@ class FramePairWriter:
         self.completed_sources: list[str] = list(completed)
         self.episodes_written = 0
         self.frames_written = 0
+        #: The video codec of the image streams (``None`` when images are stored losslessly).
+        self.vcodec: str | None = None
+        self._copied: set[str] = set()  # cameras whose recorded JPEG frames are copied
+        self._copied_before: set[str] | None = None  # the same, of the conversion this one resumes
 
     # ── construction ────────────────────────────────────────────────────
     @classmethod
@@ -167,11 +201,15 @@ class FramePairWriter:
         resume: bool = False,
         keep_partial: bool = False,
         repo_id: str | None = None,
+        vcodec: str = DEFAULT_VCODEC,
+        encoder_threads: int | None = None,
     ) -> FramePairWriter:
         """Start a conversion into ``out`` (which must not exist unless ``overwrite``).
 
         ``resume=True`` reopens the partial folder a previous run left with ``keep_partial=True``;
         :attr:`completed_sources` then lists the ``source_id`` of every episode it already holds.
+        ``vcodec`` is the video codec (``h264``, ``hevc`` or ``libsvtav1``, see :mod:`gafdata.video`);
+        ``encoder_threads`` the codec threads per camera (default: the CPUs shared by the cameras).
         """
         out = Path(out)
         if int(fps) != fps or fps <= 0:
@@ -193,26 +231,49 @@ class FramePairWriter:
         )
         partial = partial_path(out)
         repo = repo_id or f"gaf/{out.name}"
+        vcodec = normalise_vcodec(vcodec)
+        if video:
+            odd = [f"{c.name} ({c.width}x{c.height})" for c in cameras if c.width % 2 or c.height % 2]
+            if odd:
+                raise GafDataError(
+                    f"cameras {', '.join(odd)}: video needs an even width and height; resize them or store images"
+                )
         # Imported here: LeRobot (and torch behind it) is heavy and not needed to build features.
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+        from gafdata.video import dataset_class, encoder_config, encoder_threads_for
+
+        LeRobotDataset = dataset_class()
+        rgb_encoder = encoder_config(vcodec) if video else None
+        threads = encoder_threads if encoder_threads is not None else encoder_threads_for(len(cameras))
 
         _quiet_encoders()
 
         completed: list[str] = []
+        copied_before: set[str] | None = None
         if resume and partial.is_dir() and (partial / "meta" / "info.json").is_file():
-            progress = (
-                json.loads((partial / PROGRESS_FILE).read_text())
-                if (partial / PROGRESS_FILE).is_file()
-                else {}
-            )
+            progress = json.loads((partial / PROGRESS_FILE).read_text()) if (partial / PROGRESS_FILE).is_file() else {}
             old = progress.get("gaf_meta")
             if old is not None and GafMeta.from_json(old).to_json() != meta.to_json():
                 raise GafDataError(
                     f"{partial}: the interrupted conversion used other settings (cameras, dt_frames, "
                     "source); rerun without --resume to start over"
                 )
+            want = vcodec if video else None
+            had = progress.get("vcodec", want)
+            if had != want:
+                stored = f"{had} video" if had else "lossless images"
+                raise GafDataError(
+                    f"{partial}: the interrupted conversion stores {stored}; rerun with the same storage "
+                    f"({f'--vcodec {had}' if had else '--images'}) or without --resume"
+                )
             completed = list(progress.get("completed_sources", []))
-            ds = LeRobotDataset.resume(repo, root=partial, streaming_encoding=True)
+            copied_before = set(progress.get("copied", []))
+            ds = LeRobotDataset.resume(
+                repo,
+                root=partial,
+                streaming_encoding=True,
+                rgb_encoder=rgb_encoder,
+                encoder_threads=threads,
+            )
             log.info("resuming %s: %d episodes already converted", partial, len(completed))
         else:
             if partial.exists():
@@ -225,13 +286,16 @@ class FramePairWriter:
                 root=partial,
                 robot_type=robot_type,
                 use_videos=video,
-                # Encode while frames arrive instead of writing PNGs and re-reading them per episode:
-                # about 1.7x faster for 7 cameras at 128x128 (measured), same codec settings.
+                # Encode while frames arrive instead of writing PNGs and re-reading them per episode,
+                # through gaf's own streaming encoder (gafdata.video: no dropped frames, no PIL round
+                # trip, exact histogram stats).
                 streaming_encoding=video,
+                rgb_encoder=rgb_encoder,
+                encoder_threads=threads,
             )
-        writer = cls(
-            out, meta, ds, keep_partial=keep_partial or resume, completed=completed, overwrite=overwrite
-        )
+        writer = cls(out, meta, ds, keep_partial=keep_partial or resume, completed=completed, overwrite=overwrite)
+        writer.vcodec = vcodec if video else None
+        writer._copied_before = copied_before if completed else None
         writer._write_progress()
         return writer
 
@@ -249,7 +313,8 @@ class FramePairWriter:
     ) -> None:
         """Append one synchronised frame to the current episode.
 
-        images: per camera ``uint8 (H, W, 3)`` RGB; K: per camera ``(3, 3)`` pixels;
+        images: per camera ``uint8 (H, W, 3)`` RGB, or a :class:`gafdata.video.EncodedFrame` to store a
+        recorded JPEG as it is (MJPEG video; decoded for image storage); K: per camera ``(3, 3)`` pixels;
         T_cam_from_world: per camera ``(4, 4)`` OpenCV; state, action: ``(8,)`` as in the profile;
         masks: per camera ``bool/uint8 (H, W)`` gripper pixels (required when the dataset has masks).
         """
@@ -258,24 +323,37 @@ class FramePairWriter:
         for i, cam in enumerate(self._cams):
             name = cam.name
             if name not in images or name not in K or name not in T_cam_from_world:
+                raise ConversionError(f"frame {self._frames_in_episode}: camera {name!r} lacks an image, K or T")
+            img = np.asanyarray(images[name])
+            if isinstance(img, EncodedFrame):
+                if self.vcodec is None:  # lossless images: store the pixels
+                    img = img.decode()
+                else:  # muxed as recorded (gafdata.video)
+                    self._copied.add(name)
+            before = self._copied_before
+            if before is not None and self.vcodec is not None and (name in before) != isinstance(img, EncodedFrame):
                 raise ConversionError(
-                    f"frame {self._frames_in_episode}: camera {name!r} lacks an image, K or T"
+                    f"camera {name!r}: the interrupted conversion stored its frames "
+                    f"{'as recorded JPEG' if name in before else 'as encoded video'}; "
+                    "rerun with the same --vcodec or without --resume"
                 )
-            img = np.asarray(images[name])
             if img.dtype != np.uint8 or img.shape != (cam.height, cam.width, 3):
                 raise ConversionError(
-                    f"camera {name!r}: image is {img.dtype} {img.shape}, expected uint8 "
-                    f"{(cam.height, cam.width, 3)}"
+                    f"camera {name!r}: image is {img.dtype} {img.shape}, expected uint8 {(cam.height, cam.width, 3)}"
                 )
             k = np.asarray(K[name], dtype=np.float64)
             t = np.asarray(T_cam_from_world[name], dtype=np.float64)
             if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
                 raise ConversionError(f"camera {name!r}: K must be a finite 3x3 with positive focal lengths")
-            if not is_rigid(t, atol=1e-3):
+            if t.shape != (4, 4):
                 raise ConversionError(f"camera {name!r}: T_cam_from_world is not a rigid 4x4 transform")
             frame[image_key(name)] = img
             calib[i, :9] = k.reshape(9)
             calib[i, 9:] = t.reshape(16)
+        # One batched rigidity check for all cameras (a third of the per-frame cost of checking each).
+        if not is_rigid(calib[:, 9:].reshape(-1, 4, 4).astype(np.float64), atol=1e-3):
+            bad = next(c.name for i, c in enumerate(self._cams) if not is_rigid(calib[i, 9:].reshape(4, 4), 1e-3))
+            raise ConversionError(f"camera {bad!r}: T_cam_from_world is not a rigid 4x4 transform")
         frame[CALIBRATION_KEY] = calib.reshape(-1)
         for key, value in ((STATE_KEY, state), (ACTION_KEY, action)):
             v = np.asarray(value, dtype=np.float32).reshape(-1)
@@ -293,13 +371,9 @@ class FramePairWriter:
             for cam in self._cams:
                 m = np.asarray(masks[cam.name])
                 if m.shape != (cam.height, cam.width):
-                    raise ConversionError(
-                        f"camera {cam.name!r}: mask is {m.shape}, expected {(cam.height, cam.width)}"
-                    )
+                    raise ConversionError(f"camera {cam.name!r}: mask is {m.shape}, expected {(cam.height, cam.width)}")
                 # LeRobot's image pipeline is RGB-only: the mask is stored as 0/255 in all 3 channels.
-                frame[mask_key(cam.name)] = np.repeat(
-                    (m.astype(bool).astype(np.uint8) * 255)[..., None], 3, -1
-                )
+                frame[mask_key(cam.name)] = np.repeat((m.astype(bool).astype(np.uint8) * 255)[..., None], 3, -1)
         for key, value in (extra or {}).items():
             frame[key] = value
         self._ds.add_frame(frame)
@@ -313,7 +387,8 @@ class FramePairWriter:
         """
         if self._frames_in_episode == 0:
             raise ConversionError("save_episode: the episode has no frames")
-        self._ds.save_episode()
+        with _embed_only_when_needed():
+            self._ds.save_episode()
         self.episodes_written += 1
         self.frames_written += self._frames_in_episode
         self._frames_in_episode = 0
@@ -339,6 +414,8 @@ class FramePairWriter:
             self.abort()
             raise ConversionError(f"{self.out}: nothing to write, no episode was converted")
         self._ds.finalize()
+        if self._copied:
+            record_copied_streams(self.partial, [image_key(c) for c in sorted(self._copied)])
         self.meta.write(self.partial)
         (self.partial / PROGRESS_FILE).unlink(missing_ok=True)
         if self.out.exists():
@@ -374,7 +451,13 @@ class FramePairWriter:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(
             json.dumps(
-                {"gaf_meta": self.meta.to_json(), "completed_sources": self.completed_sources}, indent=1
+                {
+                    "gaf_meta": self.meta.to_json(),
+                    "completed_sources": self.completed_sources,
+                    "vcodec": self.vcodec,
+                    "copied": sorted(self._copied | (self._copied_before or set())),
+                },
+                indent=1,
             )
         )
 

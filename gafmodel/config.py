@@ -61,6 +61,11 @@ class GafModelConfig:
             6 numbers per view instead of something every pixel must learn. Not in the paper; off in
             ``large``, whose MASt3R head 2 predicts view 2's points in camera 1's frame directly.
         motion_init_std: weight scale of the motion head's last conv (small: the future starts at now).
+        image_skip_heads: heads that add a 7x7 conv of the input RGB after their last upsampling (a
+            full-resolution skip), any of ``"centres"``, ``"motion"``, ``"params"``. The paper's
+            parameter head has it; on the centre and motion heads it lets depth and motion edges follow
+            image edges, which the 8x8 token grid of a 128 px input cannot resolve alone. Not in MASt3R's
+            centre heads (``large`` keeps ``("params",)``).
     """
 
     patch_size: int = 16
@@ -88,6 +93,7 @@ class GafModelConfig:
     center_ray_skip: bool = True
     view_pose_head: bool = True
     motion_init_std: float = 1e-4
+    image_skip_heads: tuple[str, ...] = ("params",)
     name: str = field(default="custom", compare=False)
 
     def __post_init__(self) -> None:
@@ -107,9 +113,7 @@ class GafModelConfig:
         if self.dpt_hooks is not None:
             hooks = tuple(self.dpt_hooks)
             if len(hooks) != 4 or any(h < 0 or h > self.dec_depth for h in hooks):
-                raise ValueError(
-                    f"dpt_hooks must be 4 indices in [0, dec_depth={self.dec_depth}], got {hooks}"
-                )
+                raise ValueError(f"dpt_hooks must be 4 indices in [0, dec_depth={self.dec_depth}], got {hooks}")
             self.dpt_hooks = hooks  # type: ignore[assignment]
         if not 0 <= self.sh_degree <= 3:
             raise ValueError(f"sh_degree must be in 0..3, got {self.sh_degree}")
@@ -118,6 +122,10 @@ class GafModelConfig:
         if not 0 < self.init_scale < self.scale_max:
             raise ValueError("init_scale must be in (0, scale_max)")
         self.dpt_layer_dims = tuple(self.dpt_layer_dims)  # type: ignore[assignment]
+        self.image_skip_heads = tuple(self.image_skip_heads)
+        unknown = sorted(set(self.image_skip_heads) - {"centres", "motion", "params"})
+        if unknown:
+            raise ValueError(f"image_skip_heads: unknown heads {unknown}; use centres, motion, params")
 
     @property
     def hooks(self) -> tuple[int, int, int, int]:

@@ -130,16 +130,12 @@ class DPTHead(nn.Module):
             nn.Conv2d(c.dpt_last_dim, out_channels, 1),
         )
         self.extra_conv = (
-            nn.Sequential(
-                nn.Conv2d(extra_channels, f // 2, extra_kernel, padding=extra_kernel // 2), nn.ReLU()
-            )
+            nn.Sequential(nn.Conv2d(extra_channels, f // 2, extra_kernel, padding=extra_kernel // 2), nn.ReLU())
             if extra_channels
             else None
         )
 
-    def forward(
-        self, hooks: list[Tensor], image_size: tuple[int, int], extra: Tensor | None = None
-    ) -> Tensor:
+    def forward(self, hooks: list[Tensor], image_size: tuple[int, int], extra: Tensor | None = None) -> Tensor:
         H, W = image_size
         gh, gw = H // self.patch_size, W // self.patch_size
         maps = []
@@ -197,6 +193,23 @@ class HeadOutputs:
     sh: Tensor | None
 
 
+#: Input views that can carry a plane prior (:meth:`GaussianHeads.set_plane_prior`).
+MAX_PRIOR_VIEWS = 8
+
+
+def plane_depth(rays: Tensor, planes: Tensor, far: float) -> Tensor:
+    """Distance (m) along unit ``rays (V, 3, H, W)`` to ``planes (V, 4)`` (``n . X = d``, own frames).
+
+    Rays that miss their plane (parallel, or the plane behind the camera) and views without a plane
+    (all-zero row) get ``far``; hits are capped at ``far`` too. Returns ``(V, 1, H, W)``.
+    """
+    n, d = planes[:, :3, None, None], planes[:, 3, None, None]
+    cos = (rays * n).sum(1)  # (V, H, W)
+    t = d / torch.where(cos.abs() > 1e-6, cos, torch.ones_like(cos))
+    ok = (cos.abs() > 1e-6) & (t > 0) & (planes[:, :3].abs().sum(1) > 0)[:, None, None]
+    return torch.where(ok, t.clamp(max=far), torch.full_like(t, far))[:, None]
+
+
 class GaussianHeads(nn.Module):
     """Centre, motion and parameter heads (one set, or one for view 1 and one for the others).
 
@@ -205,18 +218,34 @@ class GaussianHeads(nn.Module):
     With ``config.center_ray_skip`` the centre head's raw output gets ``A @ ray`` added (``A`` a learned
     3x3, :attr:`ray_skip`, initialised to ``log1p(init_depth) I``), so that at initialisation every
     view's Gaussians sit ``init_depth`` metres along its own pixel rays; the network learns the rest.
+    With a plane prior (:meth:`set_plane_prior`, e.g. the table top) that term is scaled per pixel so
+    that the start is the plane instead: ``log1p(t) / log1p(init_depth) * A @ ray``, ``t`` the ray's
+    distance to the plane.
     """
 
     def __init__(self, config: GafModelConfig) -> None:
         super().__init__()
         self.config = c = config
         n_sets = 2 if c.separate_view_heads else 1
-        self.center_heads = nn.ModuleList([DPTHead(c, 3) for _ in range(n_sets)])
-        self.motion_heads = nn.ModuleList([DPTHead(c, 3) for _ in range(n_sets)])
-        self.param_heads = nn.ModuleList(
-            [DPTHead(c, c.gaussian_param_channels, extra_channels=3, extra_kernel=7) for _ in range(n_sets)]
-        )
+
+        def heads(name: str, out_channels: int) -> nn.ModuleList:
+            extra = 3 if name in c.image_skip_heads else 0
+            return nn.ModuleList(
+                [DPTHead(c, out_channels, extra_channels=extra, extra_kernel=7) for _ in range(n_sets)]
+            )
+
+        self.center_heads = heads("centres", 3)
+        self.motion_heads = heads("motion", 3)
+        self.param_heads = heads("params", c.gaussian_param_channels)
         self.ray_skip = nn.Parameter(torch.eye(3) * math.log1p(c.init_depth)) if c.center_ray_skip else None
+        if c.center_ray_skip:
+            # Per input view: a plane ``n . X = d`` in that view's own camera frame (n unit, d in m), or
+            # zeros for none. Set by :meth:`set_plane_prior`; saved with the weights.
+            self.register_buffer("plane_prior", torch.zeros(MAX_PRIOR_VIEWS, 4))
+            # The depth (m) that ray_skip was started at (log1p(depth) I), and whether scene priors
+            # were set (:meth:`gafmodel.world_model.GaussianActionField.set_scene_priors`).
+            self.register_buffer("prior_depth", torch.tensor(float(c.init_depth)))
+            self.register_buffer("priors_set", torch.tensor(0.0))
         self.view_pose = (
             nn.Sequential(nn.Linear(c.dec_dim, c.dec_dim), nn.GELU(), nn.Linear(c.dec_dim, 9))
             if c.view_pose_head
@@ -249,9 +278,7 @@ class GaussianHeads(nn.Module):
             b[1:4] = c.scale_bias()
             b[7] = 1.0  # quaternion w: start at identity
 
-    def _run(
-        self, heads: nn.ModuleList, hooks: list[Tensor], size: tuple[int, int], extra: Tensor | None
-    ) -> Tensor:
+    def _run(self, heads: nn.ModuleList, hooks: list[Tensor], size: tuple[int, int], extra: Tensor | None) -> Tensor:
         """Apply ``heads[0]`` to view 1 and ``heads[-1]`` to the others; returns ``(B, V, C, H, W)``."""
         B, V = hooks[0].shape[:2]
         if len(heads) == 1:
@@ -270,13 +297,21 @@ class GaussianHeads(nn.Module):
     def forward(self, hooks: list[Tensor], images: Tensor, K: Tensor) -> HeadOutputs:
         c = self.config
         B, V, _, H, W = images.shape
-        v = self._run(self.center_heads, hooks, (H, W), None)  # (B, V, 3, H, W)
+        rgb = images * 2.0 - 1.0
+        with_rgb = c.image_skip_heads
+        v = self._run(self.center_heads, hooks, (H, W), rgb if "centres" in with_rgb else None)  # (B, V, 3, H, W)
         if self.ray_skip is not None:
             rays = pixel_rays(K.to(v.dtype), H, W)  # (B, V, 3, H, W)
-            v = v + torch.einsum("ij,bvjhw->bvihw", self.ray_skip, rays)
+            along = torch.einsum("ij,bvjhw->bvihw", self.ray_skip, rays)
+            planes = self.plane_prior[:V].to(v.dtype)
+            if bool(planes.any()):
+                d0 = float(self.prior_depth)
+                t = torch.stack([plane_depth(rays[b], planes, 3.0 * d0) for b in range(B)])  # (B, V, 1, H, W)
+                along = along * (torch.log1p(t) / math.log1p(d0))
+            v = v + along
         means = centres_from_raw(v, dim=2)
-        delta = self._run(self.motion_heads, hooks, (H, W), None)
-        raw = self._run(self.param_heads, hooks, (H, W), images * 2.0 - 1.0)
+        delta = self._run(self.motion_heads, hooks, (H, W), rgb if "motion" in with_rgb else None)
+        raw = self._run(self.param_heads, hooks, (H, W), rgb if "params" in with_rgb else None)
 
         def last(x: Tensor) -> Tensor:  # (B, V, C, H, W) -> (B, V, H, W, C)
             return x.permute(0, 1, 3, 4, 2)
@@ -319,6 +354,39 @@ class GaussianHeads(nn.Module):
         bias[0:3] = T[:3, 0] - torch.tensor([1.0, 0.0, 0.0])
         bias[3:6] = T[:3, 1] - torch.tensor([0.0, 1.0, 0.0])
         bias[6:9] = T[:3, 3]
+
+    @torch.no_grad()
+    def set_depth_prior(self, depth: float) -> None:
+        """Start every view's centres ``depth`` m along its rays (``ray_skip = log1p(depth) I``)."""
+        if self.ray_skip is None:
+            raise ValueError("the model has no ray skip (config.center_ray_skip=False): no depth prior")
+        if not 0 < depth < 100:
+            raise ValueError(f"depth prior must be in (0, 100) m, got {depth}")
+        self.ray_skip.copy_(torch.eye(3) * math.log1p(depth))
+        self.prior_depth.fill_(depth)
+
+    @torch.no_grad()
+    def set_plane_prior(
+        self, T_cam_from_world: Tensor, normal: tuple[float, float, float] = (0.0, 0.0, 1.0), height: float = 0.0
+    ) -> None:
+        """Start every input view's centres on the world plane ``normal . X = height`` (e.g. a table top).
+
+        ``T_cam_from_world (V, 4, 4)`` are the input cameras' extrinsics (a fixed rig). Like the rig prior,
+        this only sets the starting point for training from scratch: the network still predicts depth.
+        """
+        if self.ray_skip is None:
+            raise ValueError("the model has no ray skip (config.center_ray_skip=False): no plane prior")
+        T = T_cam_from_world.detach().double().cpu()
+        if T.dim() != 3 or T.shape[1:] != (4, 4) or not 1 <= T.shape[0] <= MAX_PRIOR_VIEWS:
+            raise ValueError(f"T_cam_from_world must be (V, 4, 4) with V <= {MAX_PRIOR_VIEWS}, got {tuple(T.shape)}")
+        n_w = torch.tensor(normal, dtype=torch.float64)
+        n_w = n_w / n_w.norm()
+        R_cw, t_cw = T[:, :3, :3], T[:, :3, 3]
+        centres = -(R_cw.transpose(1, 2) @ t_cw[..., None])[..., 0]  # camera centres in the world
+        n_c = R_cw @ n_w  # (V, 3)
+        d_c = height - centres @ n_w  # (V,)
+        self.plane_prior.zero_()
+        self.plane_prior[: T.shape[0]] = torch.cat([n_c, d_c[:, None]], 1).to(self.plane_prior)
 
     def view_poses(self, last_tokens: Tensor) -> Tensor:
         """``T_cam1_from_camv (B, V, 4, 4)`` from the last decoder tokens ``(B, V, P, D)``; view 1: I."""

@@ -226,6 +226,44 @@ class GaussianActionField(nn.Module):
             sh=None if out.sh is None else flat(out.sh), n_views=V, height=H, width=W,
         )  # fmt: skip
 
+    @property
+    def has_scene_priors(self) -> bool:
+        """Whether :meth:`set_scene_priors` has been applied (saved with the weights)."""
+        flag = getattr(self.heads, "priors_set", None)
+        return flag is not None and bool(flag > 0)
+
+    @torch.no_grad()
+    def set_scene_priors(self, T_cam_from_world: Tensor, plane_height: float | None = None) -> dict[str, Any]:
+        """Start training from scratch at the input rig's geometry instead of MASt3R's weights.
+
+        ``T_cam_from_world (V, 4, 4)``: the input cameras' extrinsics (a fixed rig, e.g. from the first
+        training sample). Sets (1) the starting depth: the world origin's depth in camera 1 (the robot
+        base, i.e. the workspace; 1 m when it is behind or outside 0.2-10 m); (2) the pose head's
+        starting ``T_cam1_from_cam2``; (3) with ``plane_height`` (m, world z), the plane ``z =
+        plane_height`` (a table top) as every view's starting surface. The network still predicts depth
+        and pose from the images: only its starting point changes. Models without a ray skip (``large``,
+        which loads MASt3R) are left as they are. Returns what was set.
+        """
+        h = self.heads
+        if h.ray_skip is None:
+            return {}
+        T = T_cam_from_world.detach().double().cpu()
+        if T.dim() != 3 or T.shape[1:] != (4, 4) or T.shape[0] < 1:
+            raise ValueError(f"T_cam_from_world must be (V, 4, 4), got {tuple(T.shape)}")
+        z = float(T[0, 2, 3])
+        depth = z if 0.2 < z < 10.0 else 1.0
+        h.set_depth_prior(depth)
+        out: dict[str, Any] = {"depth": depth}
+        if h.view_pose is not None and T.shape[0] > 1:
+            rig = T[0] @ invert_transform(T[1])
+            h.set_view_pose_prior(rig.float())
+            out["rig_baseline_m"] = float(rig[:3, 3].norm())
+        if plane_height is not None:
+            h.set_plane_prior(T[: min(T.shape[0], 8)], height=float(plane_height))
+            out["plane_height"] = float(plane_height)
+        h.priors_set.fill_(1.0)
+        return out
+
     def param_groups(self, lr: float, backbone_lr_scale: float = 0.1) -> list[dict[str, Any]]:
         """Optimizer groups: the backbone at ``lr * backbone_lr_scale``, the heads at ``lr`` (paper: 0.1)."""
         return [

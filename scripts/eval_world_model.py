@@ -30,7 +30,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from overfit_world_model import make_model, rig_pose, scene_depth, train_step
+from overfit_world_model import make_model, train_step
 
 from gafmodel.config import GafModelConfig
 from gafmodel.evaluation import as_float, evaluate_pairs, save_picture
@@ -47,9 +47,7 @@ def split_by_episode(pairs: Any, val_episodes: int) -> tuple[list[int], list[int
     ep_of_pair = np.asarray(pairs.data.episode_index)[pairs.starts]
     episodes = sorted(set(ep_of_pair.tolist()))
     if len(episodes) <= val_episodes:
-        raise SystemExit(
-            f"dataset has {len(episodes)} episodes; need more than --val-episodes {val_episodes}"
-        )
+        raise SystemExit(f"dataset has {len(episodes)} episodes; need more than --val-episodes {val_episodes}")
     val = set(episodes[-val_episodes:])
     train_idx = [i for i, e in enumerate(ep_of_pair) if e not in val]
     val_idx = [i for i, e in enumerate(ep_of_pair) if e in val]
@@ -68,9 +66,7 @@ def cache_pairs(pairs: Any, indices: Sequence[int]) -> list[dict[str, torch.Tens
 
 def collate(samples: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
     return {
-        k: torch.stack([as_float(s)[k] for s in samples])
-        for k in samples[0]
-        if isinstance(samples[0][k], torch.Tensor)
+        k: torch.stack([as_float(s)[k] for s in samples]) for k in samples[0] if isinstance(samples[0][k], torch.Tensor)
     }
 
 
@@ -86,16 +82,18 @@ def train(
     time_budget: float | None,
     seed: int,
     log_every: int = 50,
-    coarse_fraction: float = 0.7,
+    coarse_fraction: float = 0.0,
     supervise_inputs: bool = True,
+    backbone_lr_scale: float = 1.0,
 ) -> list[dict[str, float]]:
-    """Adam (backbone at 0.1 lr) with a 5% warm-up and cosine decay, random pairs per step.
+    """Adam (backbone at ``backbone_lr_scale`` x lr) with a 5% warm-up and cosine decay, random pairs per
+    step.
 
     The first ``coarse_fraction`` of the steps render at half resolution; ``supervise_inputs`` adds the
     input cameras to the targets (metrics are still computed on the other cameras only).
     """
     loss_fn = GafLoss(lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None)
-    opt = torch.optim.Adam(model.param_groups(lr, 0.1), lr=lr)
+    opt = torch.optim.Adam(model.param_groups(lr, backbone_lr_scale), lr=lr)
     warm = max(1, steps // 20)
 
     def schedule(s: int) -> float:
@@ -115,9 +113,7 @@ def train(
         sched.step()
         elapsed = time.perf_counter() - t0
         if step % log_every == 0 or step == steps:
-            print(
-                f"{step:6d} {elapsed:7.1f} {out['loss']:9.5f} {out['mse_now']:9.5f} {out['mse_future']:10.5f}"
-            )
+            print(f"{step:6d} {elapsed:7.1f} {out['loss']:9.5f} {out['mse_now']:9.5f} {out['mse_future']:10.5f}")
             curve.append({"step": step, "time_s": round(elapsed, 1), **out})
         if time_budget is not None and elapsed > time_budget:
             print(f"time budget of {time_budget:.0f} s reached at step {step}")
@@ -130,16 +126,17 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--dataset", required=True)
     ap.add_argument("--val-episodes", type=int, default=1, help="last episodes held out (default 1)")
     ap.add_argument("--steps", type=int, default=1000)
-    ap.add_argument("--lr", type=float, default=1e-3, help="heads' learning rate (backbone: 0.1x)")
+    ap.add_argument("--lr", type=float, default=1e-3, help="heads' learning rate")
     ap.add_argument("--batch-size", type=int, default=1)
-    ap.add_argument("--views-per-step", type=int, default=1)
+    ap.add_argument("--views-per-step", type=int, default=99, help="targets rendered per step (default all)")
+    ap.add_argument("--backbone-lr-scale", type=float, default=1.0, help="backbone lr relative to the heads")
+    ap.add_argument("--plane-height", type=float, default=0.0, help="table plane z (m, world) of the start")
+    ap.add_argument("--no-plane", action="store_true", help="start from a constant depth, not the table plane")
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     ap.add_argument("--lpips-weight", type=float, default=0.05)
     ap.add_argument("--preset", default="tiny", choices=["tiny", "base", "large"])
     ap.add_argument("--time-budget", type=float, default=None, help="stop training after this many seconds")
-    ap.add_argument(
-        "--max-val-pairs", type=int, default=None, help="evaluate at most this many held-out pairs"
-    )
+    ap.add_argument("--max-val-pairs", type=int, default=None, help="evaluate at most this many held-out pairs")
     ap.add_argument("--checkpoint", default=None, help="evaluate this saved model instead of training")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="eval_out")
@@ -171,12 +168,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         t0 = time.perf_counter()
         train_samples = cache_pairs(pairs, train_idx)
         print(f"decoded {len(train_samples)} training pairs in {time.perf_counter() - t0:.1f} s")
-        # Starting depth and rig pose from the TRAINING split's extrinsics (see make_model).
+        # Starting geometry from the TRAINING split's extrinsics (see make_model).
         first = split_pair(as_float(train_samples[0]), names)
-        model = make_model(args.preset, args.seed, scene_depth(first), rig_pose(first), init_scale=0.01)
+        plane = None if args.no_plane else args.plane_height
+        model = make_model(args.preset, args.seed, first.T_cam_from_world_inputs[0], plane, init_scale=0.005)
         curve = train(
             model, train_samples, names, args.steps, args.lr, args.batch_size, args.views_per_step,
-            args.lpips_weight, args.time_budget, args.seed,
+            args.lpips_weight, args.time_budget, args.seed, backbone_lr_scale=args.backbone_lr_scale,
         )  # fmt: skip
         torch.save({"config": model.config.to_dict(), "state_dict": model.state_dict()}, out / "model.pt")
     lpips_net = load_lpips()

@@ -7,12 +7,14 @@ Inputs: the static cameras ``front_left``, ``front_right`` at t. Targets: every 
 Gaussians) and t + dt (future Gaussians), placed with the dataset's true extrinsics; the input cameras
 are supervised too (``--no-input-targets`` turns that off) but the reported ``psnr_now`` /
 ``psnr_future`` average only the other cameras (``wrist``, ``novel_*``). Each step renders
-``--views-per-step`` random targets per time step (rendering is the cost on CPU), at half resolution
-for the first ``--coarse-fraction`` of the steps; evaluations render all of them at full resolution.
+``--views-per-step`` random targets per time step (default all: on CPU the network, not the renderer,
+is the cost of a step), at half resolution for the first ``--coarse-fraction`` of the steps;
+evaluations render all of them at full resolution.
 
-Training from scratch (no MASt3R weights here): the centre head starts at the depth of the world origin
-in camera 1 and the view-pose head at the input rig's relative pose, both read from the pair's
-extrinsics (:func:`make_model`); the network still predicts depth and pose itself.
+Training from scratch (no MASt3R weights here): the model starts at the input rig's geometry, read from
+the pair's extrinsics (:meth:`GaussianActionField.set_scene_priors`): the workspace depth, the rig's
+relative pose and the table plane ``z = --plane-height`` (0 in our PyBullet scenes; ``--no-plane``
+turns it off); the network still predicts depth and pose itself.
 
 Prints ``step, loss, PSNR now, PSNR future, inputs PSNR`` and writes ``--out/overfit.png`` (rows: target
 now, rendered now, target future, rendered future; one column per target camera) and
@@ -61,9 +63,7 @@ def load_pair(dataset: str | Path, index: int) -> tuple[dict[str, torch.Tensor],
     return pairs[i], list(pairs.cameras)
 
 
-def look_at(
-    eye: Sequence[float], target: Sequence[float] = (0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)
-) -> torch.Tensor:
+def look_at(eye: Sequence[float], target: Sequence[float] = (0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> torch.Tensor:
     """``T_cam_from_world (4, 4)`` of an OpenCV camera at ``eye`` looking at ``target`` (world z up)."""
     e, t, u = (torch.tensor(x, dtype=torch.float64) for x in (eye, target, up))
     z = (t - e) / (t - e).norm()
@@ -92,14 +92,10 @@ def synthetic_pair(size: int = 128, seed: int = 0) -> tuple[dict[str, torch.Tens
     table_col = torch.stack([0.55 + 0.15 * checker, 0.35 + 0.1 * checker, 0.2 + 0.0 * checker], -1)
     pts.append(table)
     cols.append(table_col)
-    box = (torch.rand(2500, 3, generator=gen) - 0.5) * torch.tensor([0.12, 0.12, 0.06]) + torch.tensor(
-        [0, 0, 0.03]
-    )
+    box = (torch.rand(2500, 3, generator=gen) - 0.5) * torch.tensor([0.12, 0.12, 0.06]) + torch.tensor([0, 0, 0.03])
     pts.append(box)
     cols.append(torch.tensor([0.8, 0.1, 0.1]).expand(box.shape[0], 3))
-    grip = (torch.rand(2000, 3, generator=gen) - 0.5) * torch.tensor([0.05, 0.14, 0.08]) + torch.tensor(
-        [0, 0, 0.2]
-    )
+    grip = (torch.rand(2000, 3, generator=gen) - 0.5) * torch.tensor([0.05, 0.14, 0.08]) + torch.tensor([0, 0, 0.2])
     pts.append(grip)
     cols.append(
         torch.tensor([0.85, 0.85, 0.9]).expand(grip.shape[0], 3)
@@ -122,9 +118,7 @@ def synthetic_pair(size: int = 128, seed: int = 0) -> tuple[dict[str, torch.Tens
     K = torch.tensor([[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1]]).expand(len(names), 3, 3)
     images, masks = [], []
     for m in (means, moved):
-        rgb, _, _ = rasterize(
-            m, quats, scales, opac, colors, K, T, size, size, background=WHITE, backend="torch"
-        )
+        rgb, _, _ = rasterize(m, quats, scales, opac, colors, K, T, size, size, background=WHITE, backend="torch")
         images.append(rgb.permute(0, 3, 1, 2))
         _, g_alpha, _ = rasterize(
             m[is_grip], quats[is_grip], scales[is_grip], opac[is_grip], colors[is_grip], K, T, size, size,
@@ -222,44 +216,32 @@ def evaluate(
         m["inputs_psnr_now"] = float(per[0, inputs].mean())
         m["inputs_psnr_future"] = float(per[1, inputs].mean())
     m["psnr_per_camera"] = {
-        name: {"now": float(per[0, i]), "future": float(per[1, i])}
-        for i, name in enumerate(batch.target_names)
+        name: {"now": float(per[0, i]), "future": float(per[1, i])} for i, name in enumerate(batch.target_names)
     }
     return m, rendered
-
-
-def scene_depth(batch: PairBatch) -> float:
-    """Depth (m) of the world origin in the first input camera (the robot's workspace in our sims),
-    used as the centre head's starting depth; 1.0 when the origin is behind or too close."""
-    z = float(batch.T_cam_from_world_inputs[0, 0, 2, 3])
-    return z if 0.2 < z < 10.0 else 1.0
-
-
-def rig_pose(batch: PairBatch) -> torch.Tensor:
-    """``T_cam1_from_cam2 (4, 4)`` of the first two input cameras at t (first batch element)."""
-    T = batch.T_cam_from_world_inputs[0].double()
-    return (T[0] @ geo.invert_transform(T[1])).float()
 
 
 def make_model(
     preset: str,
     seed: int,
-    init_depth: float | None = None,
-    rig: torch.Tensor | None = None,
+    T_inputs: torch.Tensor | None = None,
+    plane_height: float | None = None,
     init_scale: float | None = None,
+    **config: Any,
 ) -> GaussianActionField:
-    """A fresh model; ``init_depth`` (m) and ``rig`` (``T_cam1_from_cam2``) set its starting point.
+    """A fresh model, started at the input rig's geometry when ``T_inputs (V, 4, 4)`` is given.
 
-    Both come from the training data's extrinsics and stand in for MASt3R's weights when training from
-    scratch: the network still predicts depth and the relative pose itself, it only starts there.
+    :meth:`GaussianActionField.set_scene_priors` stands in for MASt3R's weights when training from
+    scratch: depth of the workspace, the rig's relative pose and (``plane_height``, m) the table plane
+    as the starting surface; the network still predicts depth and pose itself.
     """
     torch.manual_seed(seed)
-    kw: dict[str, float] = {} if init_depth is None else {"init_depth": init_depth}
+    kw: dict[str, Any] = dict(config)
     if init_scale is not None:
         kw["init_scale"] = init_scale
     model = GaussianActionField(GafModelConfig.preset(preset, **kw))
-    if rig is not None and model.config.view_pose_head:
-        model.heads.set_view_pose_prior(rig)
+    if T_inputs is not None:
+        model.set_scene_priors(T_inputs, plane_height)
     return model
 
 
@@ -269,28 +251,30 @@ def overfit(
     steps: int = 400,
     lr: float = 1e-3,
     preset: str = "tiny",
-    views_per_step: int = 1,
+    views_per_step: int = 99,
     eval_every: int = 50,
     seed: int = 0,
     time_budget: float | None = None,
     input_cameras: Sequence[str] = DEFAULT_INPUT_CAMERAS,
     lpips_weight: float = 0.0,
-    coarse_fraction: float = 0.5,
+    coarse_fraction: float = 0.0,
     supervise_inputs: bool = True,
-    backbone_lr_scale: float = 0.1,
-    rig_prior: bool = True,
-    init_scale: float | None = 0.01,
+    backbone_lr_scale: float = 1.0,
+    scene_priors: bool = True,
+    plane_height: float | None = 0.0,
+    init_scale: float | None = 0.005,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Overfit one pair; returns ``{"history": [...], "final": metrics, "rendered", "batch", "model"}``.
 
-    Adam at ``lr`` (the backbone at ``lr * backbone_lr_scale``, as in the paper) with a 5% warm-up
+    Adam at ``lr`` (the backbone at ``lr * backbone_lr_scale``; the paper's 0.1 is for a pretrained
+    backbone, from scratch 1 learns faster) with a 5% warm-up
     and cosine decay over ``steps``; the first ``coarse_fraction`` of
     the steps render at half resolution (4x cheaper), the rest at full resolution. Stops early when
     ``time_budget`` seconds have passed (then evaluates once more). ``lpips_weight`` 0 by default: on
     one pair MSE is the target. ``supervise_inputs`` adds the input cameras (at t and t + dt) to the
     targets; the reported ``psnr_now``/``psnr_future`` are over the other (novel) cameras only.
-    ``rig_prior`` starts the pose head at the input rig's relative pose (see :func:`make_model`).
+    ``scene_priors`` / ``plane_height``: the starting geometry (see :func:`make_model`).
     Evaluation always renders every target at full resolution.
     """
     targets = list(camera_names) if supervise_inputs else None
@@ -298,8 +282,8 @@ def overfit(
     model = make_model(
         preset,
         seed,
-        init_depth=scene_depth(batch),
-        rig=rig_pose(batch) if rig_prior else None,
+        batch.T_cam_from_world_inputs[0] if scene_priors else None,
+        plane_height,
         init_scale=init_scale,
     )
     loss_fn = GafLoss(lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None)
@@ -311,7 +295,8 @@ def overfit(
     gen = torch.Generator().manual_seed(seed)
     history: list[dict[str, Any]] = []
     t0 = time.perf_counter()
-    log(f"overfit: {preset} model (init depth {model.config.init_depth:.2f} m), inputs {batch.input_names}, "
+    log(f"overfit: {preset} model (start depth {float(model.heads.prior_depth):.2f} m, plane z={plane_height}), "
+        f"inputs {batch.input_names}, "
         f"targets {batch.target_names}, {steps} steps, {views_per_step} views/step")  # fmt: skip
     log(f"{'step':>5} {'time_s':>7} {'loss':>9} {'psnr_now':>9} {'psnr_future':>11} {'inputs_now':>10}")
     m0, _ = evaluate(model, batch)  # the untrained model, for the curve's start
@@ -353,20 +338,23 @@ def overfit(
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     src = ap.add_mutually_exclusive_group(required=True)
-    src.add_argument(
-        "--dataset", help="a gaf frame-pair dataset (e.g. from `gafdata sim` + `gafdata convert`)"
-    )
+    src.add_argument("--dataset", help="a gaf frame-pair dataset (e.g. from `gafdata sim` + `gafdata convert`)")
     src.add_argument("--synthetic", action="store_true", help="a made-up Gaussian scene instead of a dataset")
     ap.add_argument("--pair", type=int, default=10, help="pair index in the dataset (default 10)")
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--preset", default="tiny", choices=["tiny", "base", "large"])
-    ap.add_argument("--views-per-step", type=int, default=1, help="random targets rendered per time step")
+    ap.add_argument(
+        "--views-per-step", type=int, default=99, help="random targets rendered per time step (default all)"
+    )
     ap.add_argument("--no-input-targets", action="store_true", help="do not supervise the input cameras")
     ap.add_argument("--eval-every", type=int, default=50)
     ap.add_argument("--time-budget", type=float, default=None, help="stop after this many seconds")
     ap.add_argument("--lpips-weight", type=float, default=0.0)
-    ap.add_argument("--coarse-fraction", type=float, default=0.5, help="share of steps rendered at half res")
+    ap.add_argument("--coarse-fraction", type=float, default=0.0, help="share of steps rendered at half res")
+    ap.add_argument("--backbone-lr-scale", type=float, default=1.0, help="backbone lr relative to the heads")
+    ap.add_argument("--plane-height", type=float, default=0.0, help="table plane z (m, world) of the start")
+    ap.add_argument("--no-plane", action="store_true", help="start from a constant depth, not the table plane")
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="overfit_out", help="folder for overfit.png and overfit_curve.json")
@@ -381,7 +369,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         sample, names, steps=args.steps, lr=args.lr, preset=args.preset, views_per_step=args.views_per_step,
         eval_every=args.eval_every, seed=args.seed, time_budget=args.time_budget,
         lpips_weight=args.lpips_weight, coarse_fraction=args.coarse_fraction,
-        supervise_inputs=not args.no_input_targets,
+        supervise_inputs=not args.no_input_targets, backbone_lr_scale=args.backbone_lr_scale,
+        plane_height=None if args.no_plane else args.plane_height,
     )  # fmt: skip
     out = Path(args.out)
     png = save_picture(out / "overfit.png", res["batch"], res["rendered"])

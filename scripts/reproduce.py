@@ -112,9 +112,13 @@ BUDGETS: dict[str, Budget] = {
     ),
     "cpu": Budget(
         tasks=["push_button", "close_microwave", "lift_lid"], recon_tasks=["close_microwave", "lift_lid"],
-        multi_tasks=MULTI_TASKS, demos=8, test_demos=2, eval_seeds=10, world_model_steps=150,
-        refiner_steps=300, diffusion_steps=300, batch_size=4, model_size="tiny", image_size=64, n_novel=2,
-        grid=4, extra_train=["--policy.lpips_weight=0"],
+        multi_tasks=MULTI_TASKS, demos=8, test_demos=2, eval_seeds=5, world_model_steps=150,
+        refiner_steps=300, diffusion_steps=200, batch_size=4, model_size="tiny", image_size=64, n_novel=2,
+        grid=3, extra_train=["--policy.lpips_weight=0"],
+        # LeRobot's default diffusion UNet (down_dims 512-2048, ~250M parameters, horizon 64, 100 DDPM
+        # steps) runs 6-8 s per training step on 2 cores; a 4x narrower one with DDIM fits the hour.
+        diffusion_extra=["--policy.down_dims=[128,256,512]", "--policy.horizon=16", "--policy.n_action_steps=8",
+                         "--policy.noise_scheduler_type=DDIM", "--policy.num_inference_steps=10"],
     ),
     "gpu": Budget(
         tasks=ALL_TASKS, recon_tasks=RECON_TASKS, multi_tasks=MULTI_TASKS, demos=20, test_demos=5,
@@ -228,14 +232,20 @@ class Runner:
 
     def gaf_policy_args(self, stage: str, extra: list[str] | None = None) -> list[str]:
         steps = self.b.world_model_steps if stage == "world_model" else self.b.refiner_steps
-        lr = 2e-4 if stage == "world_model" else 3e-4
+        lr = 1e-3 if stage == "world_model" else 3e-4
         warmup = max(1, min(500, steps // 10))
+        # From scratch (tiny, no MASt3R): the rig's geometry and the table plane (world z = 0 in our
+        # scenes) as the start, the backbone at the heads' rate.
+        scratch = ["--policy.prior_plane_height=0.0", "--policy.backbone_lr_scale=1.0"]
+        if stage != "world_model":
+            scratch = []
         if self.budget_name == "gpu":  # the paper's: lr 2e-5 with 125 warm-up steps; refiner 1e-4 with 500
             lr, warmup = (2e-5, 125) if stage == "world_model" else (1e-4, 500)
+            scratch = []
         return [
             "--policy.type=gaf", f"--policy.stage={stage}", f"--policy.model_size={self.b.model_size}",
             f"--policy.optimizer_lr={lr}", f"--policy.scheduler_warmup_steps={warmup}",
-            *self.b.extra_train, *(extra or []),
+            *scratch, *self.b.extra_train, *(extra or []),
         ]  # fmt: skip
 
     def diffusion_policy_args(self) -> list[str]:

@@ -6,9 +6,16 @@ between samples is exact and the true ``T_cam_from_world`` at any time is known 
 Every image is a flat colour: red encodes the frame number, green the camera, so pairing can be read
 back from the pixels.
 
-Writers: :func:`write_rosbag2` (rosbags, sqlite3 or mcap storage), :func:`write_rosbag1` (rosbags,
-plain/lz4/bz2, legacy ``tf/tfMessage`` option), :func:`write_mcap_ros2` (``mcap_ros2.writer``) and
-:func:`write_mcap_foxglove` (``mcap_protobuf.writer`` with Foxglove schemas).
+Writers: :func:`write_rosbag2` (rosbags, sqlite3 or mcap storage, optional per-message zstd),
+:func:`write_rosbag1` (rosbags, plain/lz4/bz2, legacy ``tf/tfMessage`` option), :func:`write_mcap_ros2`
+(``mcap_ros2.writer``, zstd/lz4/no chunk compression), :func:`write_mcap_ros1` (``mcap.writer`` with
+the ``ros1`` profile and rosbags' ROS 1 serialiser) and :func:`write_mcap_foxglove`
+(``mcap_protobuf.writer`` with Foxglove schemas).
+
+With ``Scene(ee_pose=...)`` the end effector is also published as a pose topic for a tool tip
+``T_ee_from_tip`` beyond the TF frame ``ee_link``: ``"pose"`` (``geometry_msgs/PoseStamped`` on
+``/ee_pose`` in ``base_link``; ``foxglove.PoseInFrame`` in the Foxglove writer) or ``"transform"``
+(``geometry_msgs/TransformStamped`` on ``/ee_transform``, ``world`` -> ``tool_tip``).
 """
 
 from __future__ import annotations
@@ -60,6 +67,8 @@ class Scene:
     distortion: dict[str, list[float]] = field(default_factory=dict)  # camera -> plumb_bob D
     info_change_at: int | None = None  # frame from which CameraInfo of "front" changes
     depth: dict[str, str] = field(default_factory=dict)  # camera -> "raw" (16UC1) or "compressedDepth"
+    ee_pose: str | None = None  # "pose" (PoseStamped on /ee_pose) or "transform" (TransformStamped)
+    ee_pose_frame: str = "base_link"  # header.frame_id of the PoseStamped (its values stay base-relative)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -74,6 +83,7 @@ class Scene:
             "side": _look_at([0.3, -1.0, 0.7], [0.4, 0.0, 0.1]),
         }
         self.T_ee_from_wrist = make_transform(rotvec_to_matrix([0.0, 0.0, np.pi / 2]), [0.0, 0.05, 0.04])
+        self.T_ee_from_tip = make_transform(rotvec_to_matrix([0.0, 0.3, 0.0]), [0.01, -0.02, 0.12])
         self.p0 = np.array([0.4, 0.0, 0.3])
         self.v = np.array([0.05, 0.02, -0.03])  # m/s
         self.R0 = rotvec_to_matrix([np.pi, 0.0, 0.0])  # gripper pointing down
@@ -83,9 +93,7 @@ class Scene:
         n = self.n_frames
         self.frame_times = {c: T0_NS + (np.arange(n) * (1e9 / self.cam_hz)).astype(np.int64) for c in CAMERAS}
         self.stamps = {
-            c: self.frame_times[c]
-            + rng.integers(-self.jitter_ns, self.jitter_ns + 1, n)
-            + int(self.skew_ns.get(c, 0))
+            c: self.frame_times[c] + rng.integers(-self.jitter_ns, self.jitter_ns + 1, n) + int(self.skew_ns.get(c, 0))
             for c in CAMERAS
         }
         self.receive = {c: self.stamps[c] + rng.integers(*self.latency_ns, n) for c in CAMERAS}
@@ -98,6 +106,17 @@ class Scene:
 
     def T_world_from_ee(self, t_ns) -> np.ndarray:
         return self.T_world_from_base @ self.T_base_from_ee(t_ns)
+
+    def T_world_from_tip(self, t_ns) -> np.ndarray:
+        return self.T_world_from_ee(t_ns) @ self.T_ee_from_tip
+
+    def T_world_from_state(self, t_ns) -> np.ndarray:
+        """What the dataset's state holds: the pose topic's tool tip, else TF's ``ee_link``."""
+        return self.T_world_from_tip(t_ns) if self.ee_pose else self.T_world_from_ee(t_ns)
+
+    @property
+    def ee_pose_topic(self) -> str | None:
+        return {"pose": "/ee_pose", "transform": "/ee_transform", None: None}[self.ee_pose]
 
     def T_cam_from_world(self, cam: str, t_ns) -> np.ndarray:
         if cam == "wrist":
@@ -122,9 +141,7 @@ class Scene:
     def depth_image(self, cam: str, k: int) -> np.ndarray:
         """Depth ``uint16 (H, W)`` mm of frame ``k``: 500 + 10 k + 7 column (beyond 8 bits)."""
         cols = np.arange(self.width, dtype=np.uint16)
-        return np.ascontiguousarray(
-            np.broadcast_to(500 + 10 * k + 7 * cols, (self.height, self.width)), np.uint16
-        )
+        return np.ascontiguousarray(np.broadcast_to(500 + 10 * k + 7 * cols, (self.height, self.width)), np.uint16)
 
     def image(self, cam: str, k: int) -> np.ndarray:
         img = np.zeros((self.height, self.width, 3), np.uint8)
@@ -168,6 +185,23 @@ class Scene:
                     {"transforms": [_tfs("base_link", "ee_link", T, t)]},
                 )
             )
+        if self.ee_pose is not None:
+            for t in range(self.t_start, self.t_end, period):
+                if self.ee_pose == "pose":
+                    pos, quat = matrix_to_pose(self.T_base_from_ee(t) @ self.T_ee_from_tip)
+                    fields = {
+                        "header": hdr(t, self.ee_pose_frame),
+                        "pose": {
+                            "position": dict(zip("xyz", map(float, pos), strict=True)),
+                            "orientation": dict(zip("xyzw", map(float, quat), strict=True)),
+                        },
+                    }
+                    ev.append((t + 1500, "/ee_pose", "geometry_msgs/msg/PoseStamped", fields))
+                elif self.ee_pose == "transform":
+                    fields = _tfs("world", "tool_tip", self.T_world_from_tip(t), t)
+                    ev.append((t + 1500, "/ee_transform", "geometry_msgs/msg/TransformStamped", fields))
+                else:
+                    raise ValueError(f"ee_pose {self.ee_pose!r}: 'pose' or 'transform'")
         period = int(1e9 / self.joint_hz)
         for t in range(self.t_start, self.t_end, period):
             q = [0.1 * np.sin(t / 1e9), -0.2, 0.3, float(self.gripper(t))]
@@ -236,9 +270,7 @@ class Scene:
                         head = np.array([(0, 0.0, 0.0)], dtype="<i4,<f4,<f4").view(np.uint8).reshape(-1)
                         data = np.concatenate([head, png.reshape(-1)])
                         fields = {"header": dh, "format": "16UC1; compressedDepth", "data": data}
-                        ev.append(
-                            (rx + 300, f"/{cam}/depth/compressed", "sensor_msgs/msg/CompressedImage", fields)
-                        )
+                        ev.append((rx + 300, f"/{cam}/depth/compressed", "sensor_msgs/msg/CompressedImage", fields))
                 img = self.image(cam, k)
                 if cam in self.raw_cameras:
                     pad = 8  # row padding: step > width * 3
@@ -279,9 +311,7 @@ class Scene:
             }
             if cam in self.depth:
                 kind = self.depth[cam]
-                cams[cam]["depth"] = (
-                    f"/{cam}/depth/image_raw" if kind == "raw" else f"/{cam}/depth/compressed"
-                )
+                cams[cam]["depth"] = f"/{cam}/depth/image_raw" if kind == "raw" else f"/{cam}/depth/compressed"
         d = {
             "fps": int(self.cam_hz),
             "dt_frames": 4,
@@ -293,8 +323,45 @@ class Scene:
             "reference_camera": "front",
             "cameras": cams,
         }
+        if self.ee_pose_topic:
+            d["ee_pose_topic"] = self.ee_pose_topic
+            d["ee_frame"] = None
         d.update(over)
         return d
+
+
+# ── checks shared by the tests ──────────────────────────────────────────
+def capture_index(scene: Scene, cam: str, ordinals: np.ndarray) -> np.ndarray:
+    """Frame numbers of the messages a plan selected (the recording skips dropped frames)."""
+    kept = np.array([k for k in range(scene.n_frames) if k not in scene.drop.get(cam, [])])
+    return kept[ordinals]
+
+
+def check_plan(scene: Scene, plan: Any, atol: float = 1e-5) -> list[list[int]]:
+    """Ground truth vs plan; returns the per-frame capture index of every camera, read from pixels."""
+    for cp in plan.cameras:
+        np.testing.assert_allclose(cp.K, scene.K[cp.name], atol=atol)
+    for ep in plan.episodes:
+        for cam in CAMERAS:
+            k = capture_index(scene, cam, ep.ordinals[cam])
+            truth = scene.T_cam_from_world(cam, scene.stamps[cam][k])
+            np.testing.assert_allclose(ep.T_cam_from_world[cam], truth, atol=atol)
+        pos, quat = matrix_to_pose(scene.T_world_from_state(ep.times))
+        np.testing.assert_allclose(ep.state[:, :3], pos, atol=atol)
+        dots = np.abs(np.sum(ep.state[:, 3:7] * quat, axis=1))
+        np.testing.assert_allclose(dots, 1.0, atol=atol)
+        np.testing.assert_allclose(ep.state[:, 7], scene.gripper(ep.times) / 0.04, atol=1e-4)
+        np.testing.assert_allclose(ep.action[:-1], ep.state[1:])
+    from converters.ros.conversion import iter_frames
+
+    sets = []
+    for _e, _f, images in iter_frames(plan, workers=2):
+        assert images is not None
+        reds = [(int(images[c][0, 0, 0]) - 10) / 10 for c in CAMERAS]
+        greens = [int(images[c][0, 0, 1]) for c in CAMERAS]
+        assert all(abs(g - (40 + 80 * i)) <= 3 for i, g in enumerate(greens)), greens
+        sets.append([round(r) for r in reds])
+    return sets
 
 
 def _time(ns: int) -> dict[str, int]:
@@ -361,15 +428,19 @@ def _ros1_dict(d: Any) -> Any:
     return d
 
 
-def write_rosbag2(scene: Scene, path: Path, storage: str = "sqlite3") -> Path:
-    """A ROS 2 bag folder (rosbags writer, ``storage`` sqlite3 or mcap)."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
+def write_rosbag2(scene: Scene, path: Path, storage: str = "sqlite3", zstd_messages: bool = False) -> Path:
+    """A ROS 2 bag folder (rosbags writer, ``storage`` sqlite3 or mcap; ``zstd_messages``: every
+    message compressed on its own, rosbag2's ``message`` compression mode)."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     conns: dict[str, Any] = {}
-    with Writer(path, version=8, storage_plugin=plugin) as w:
+    w = Writer(path, version=8, storage_plugin=plugin)
+    if zstd_messages:
+        w.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
+    with w:
         for t, topic, typ, fields in scene.events():
             if topic not in conns:
                 conns[topic] = w.add_connection(topic, typ, typestore=ts)
@@ -383,13 +454,7 @@ def write_rosbag1(scene: Scene, path: Path, compression: str | None = None, lega
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
 
-    ts = get_typestore(Stores.ROS1_NOETIC)
-    if "tf2_msgs/msg/TFMessage" not in ts.types:
-        from rosbags.typesys import get_types_from_msg
-
-        ts.register(
-            get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage")
-        )
+    ts = _ros1_typestore(get_typestore(Stores.ROS1_NOETIC))
     w = Writer(path)
     if compression:
         w.set_compression(getattr(Writer.CompressionFormat, compression.upper()))
@@ -406,21 +471,61 @@ def write_rosbag1(scene: Scene, path: Path, compression: str | None = None, lega
     return path
 
 
-def write_mcap_ros2(scene: Scene, path: Path) -> Path:
-    """A standalone ROS 2 MCAP written with ``mcap_ros2.writer``."""
+def _compression(name: str) -> Any:
+    from mcap.writer import CompressionType
+
+    return {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[name]
+
+
+def write_mcap_ros2(scene: Scene, path: Path, compression: str = "zstd") -> Path:
+    """A standalone ROS 2 MCAP written with ``mcap_ros2.writer`` (chunks ``zstd``, ``lz4`` or ``none``)."""
     from mcap_ros2.writer import Writer
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
     schemas: dict[str, Any] = {}
     with open(path, "wb") as f:
-        w = Writer(f)
+        w = Writer(f, chunk_size=64 * 1024, compression=_compression(compression))
         for t, topic, typ, fields in scene.events():
             if typ not in schemas:
                 schemas[typ] = w.register_msgdef(typ, ts.generate_msgdef(typ, ros_version=2)[0])
             w.write_message(topic, schemas[typ], _plain(fields), log_time=t, publish_time=t)
         w.finish()
     return path
+
+
+def write_mcap_ros1(scene: Scene, path: Path, compression: str = "lz4") -> Path:
+    """A standalone MCAP with the ``ros1`` profile: ``ros1msg`` schemas (the full ROS 1 definition
+    text, as in a bag's connection header) and ``ros1``-serialised messages (rosbags' serialiser),
+    written with ``mcap.writer``."""
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = _ros1_typestore(get_typestore(Stores.ROS1_NOETIC))
+    schemas: dict[str, int] = {}
+    channels: dict[str, int] = {}
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=64 * 1024, compression=_compression(compression))
+        w.start(profile="ros1", library="gaf-tests")
+        for t, topic, typ, fields in scene.events():
+            if typ not in schemas:
+                text = ts.generate_msgdef(typ)[0]
+                schemas[typ] = w.register_schema(typ.replace("/msg/", "/"), "ros1msg", text.encode())
+            if topic not in channels:
+                channels[topic] = w.register_channel(topic, "ros1", schemas[typ])
+            data = ts.serialize_ros1(build(ts, typ, _ros1_dict(fields)), typ)
+            w.add_message(channels[topic], log_time=t, data=bytes(data), publish_time=t)
+        w.finish()
+    return path
+
+
+def _ros1_typestore(ts: Any) -> Any:
+    """Noetic's typestore plus ``tf2_msgs/msg/TFMessage`` where it lacks it."""
+    if "tf2_msgs/msg/TFMessage" not in ts.types:
+        from rosbags.typesys import get_types_from_msg
+
+        ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+    return ts
 
 
 def _plain(d: Any) -> Any:
@@ -441,6 +546,7 @@ def write_mcap_foxglove(scene: Scene, path: Path) -> Path:
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
     from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
     from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
     from google.protobuf.timestamp_pb2 import Timestamp
     from mcap_protobuf.writer import Writer
@@ -460,9 +566,7 @@ def write_mcap_foxglove(scene: Scene, path: Path) -> Path:
         return ft
 
     convert: dict[str, Callable[[dict[str, Any]], Any]] = {
-        "tf2_msgs/msg/TFMessage": lambda d: FrameTransforms(
-            transforms=[frame_transform(x) for x in d["transforms"]]
-        ),
+        "tf2_msgs/msg/TFMessage": lambda d: FrameTransforms(transforms=[frame_transform(x) for x in d["transforms"]]),
         "sensor_msgs/msg/CompressedImage": lambda d: CompressedImage(
             timestamp=stamp(d["header"]["stamp"]),
             frame_id=d["header"]["frame_id"],
@@ -490,6 +594,7 @@ def write_mcap_foxglove(scene: Scene, path: Path) -> Path:
             P=d["p"],
         ),
         "sensor_msgs/msg/JointState": lambda d: _joint_states(JointStates, stamp(d["header"]["stamp"]), d),
+        "geometry_msgs/msg/PoseStamped": lambda d: _pose_in_frame(PoseInFrame, stamp(d["header"]["stamp"]), d),
     }
     with open(path, "wb") as f:
         w = Writer(f)
@@ -505,6 +610,15 @@ def _joint_states(cls: Any, ts: Any, d: dict[str, Any]) -> Any:
         j = msg.joints.add()
         j.name = n
         j.position = float(p)
+    return msg
+
+
+def _pose_in_frame(cls: Any, ts: Any, d: dict[str, Any]) -> Any:
+    msg = cls(timestamp=ts, frame_id=d["header"]["frame_id"])
+    pos, ori = d["pose"]["position"], d["pose"]["orientation"]
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = pos["x"], pos["y"], pos["z"]
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = ori["x"], ori["y"], ori["z"], ori["w"]
     return msg
 
 
@@ -581,9 +695,7 @@ def write_mcap_foxglove_json(scene: Scene, path: Path) -> Path:
             "foxglove.JointStates",
             lambda d: {
                 "timestamp": ts(d["header"]["stamp"]),
-                "joints": [
-                    {"name": n, "position": float(p)} for n, p in zip(d["name"], d["position"], strict=True)
-                ],
+                "joints": [{"name": n, "position": float(p)} for n, p in zip(d["name"], d["position"], strict=True)],
             },
         ),
     }
@@ -601,3 +713,17 @@ def write_mcap_foxglove_json(scene: Scene, path: Path) -> Path:
             w.add_message(channels[topic], log_time=t, data=json.dumps(fn(fields)).encode(), publish_time=t)
         w.finish()
     return path
+
+
+#: Every container the converter reads, as ``writer(scene, folder) -> recording path``.
+CONTAINER_WRITERS: dict[str, Callable[[Scene, Path], Path]] = {
+    "rosbag2_sqlite3": lambda sc, d: write_rosbag2(sc, d / "bag2_sqlite"),
+    "rosbag2_mcap": lambda sc, d: write_rosbag2(sc, d / "bag2_mcap", storage="mcap"),
+    "rosbag1_plain": lambda sc, d: write_rosbag1(sc, d / "plain.bag"),
+    "rosbag1_lz4_legacy_tf": lambda sc, d: write_rosbag1(sc, d / "lz4.bag", "lz4", legacy_tf=True),
+    "rosbag1_bz2": lambda sc, d: write_rosbag1(sc, d / "bz2.bag", "bz2"),
+    "mcap_ros2": lambda sc, d: write_mcap_ros2(sc, d / "ros2.mcap"),
+    "mcap_ros1": lambda sc, d: write_mcap_ros1(sc, d / "ros1.mcap"),
+    "mcap_foxglove": lambda sc, d: write_mcap_foxglove(sc, d / "foxglove.mcap"),
+    "mcap_foxglove_json": lambda sc, d: write_mcap_foxglove_json(sc, d / "foxglove_json.mcap"),
+}

@@ -6,9 +6,10 @@ camera at t (current Gaussians) and t + dt (future Gaussians); PSNR is measured 
 not inputs (wrist, novel_*).
 
 What is asserted: the loop learns (novel-view PSNR at least 4 dB above the untrained model's, now and
-future) and writes the picture. Issue 6's bar (now > 25 dB, future > 22 dB) is checked last; it is
-not reached from scratch in this budget, so the test reports xfail WITH the numbers reached: the gap
-stays visible instead of failing the suite or being hidden.
+future; the untrained model already starts on the table plane) and writes the picture. Issue 6's bar
+(now > 25 dB, future > 22 dB) is checked last; it is not reached from scratch in this budget, so the
+test reports xfail WITH the numbers reached: the gap stays visible instead of failing the suite or
+being hidden.
 """
 
 from __future__ import annotations
@@ -22,8 +23,9 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 # Fixed steps (not a time budget) so the result does not depend on the machine's load; about 2 minutes
-# on 2 free cores. Issue 6's bar needs far more steps than this from scratch (see the report's curve).
-OVERFIT_STEPS = 80
+# on 2 free cores (all 7 targets rendered per step). From the table-plane start, 400 steps (7.5 min)
+# reached 23.1 / 23.0 dB novel-view PSNR now / future; issue 6's bar (25 / 22) needs more than that.
+OVERFIT_STEPS = 120
 
 
 def _load_script():
@@ -39,8 +41,8 @@ def _load_script():
 @pytest.mark.timeout(600)
 @pytest.mark.xfail(
     strict=False,
-    reason="not yet: from scratch the tiny model reached 15-16.7 dB novel-view PSNR in 100-250 steps and an "
-    "80-step run diverged (8.8 dB); issue 6's 25/22 dB bar is open",
+    reason="not yet: from scratch the tiny model reaches about 20 dB novel-view PSNR in 120 steps and "
+    "23.1 / 23.0 dB (now / future) in 400; issue 6's 25 dB current-view bar is open",
 )
 def test_tiny_model_overfits_one_pybullet_pair(tmp_path) -> None:
     gafdata = [sys.executable, "-m", "gafdata.cli"]

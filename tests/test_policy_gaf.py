@@ -88,6 +88,26 @@ def test_world_model_stage_trains_and_masks_padded_futures():
         policy.forward(syn.batch(2, SIZE))
 
 
+def test_world_model_stage_starts_at_the_rig_geometry_once():
+    torch.manual_seed(0)
+    policy = GafPolicy(_config(stage="world_model", prior_plane_height=0.0))
+    assert not policy.gaf.has_scene_priors
+    b = syn.batch(2, SIZE, time_steps=2)
+    policy.train()
+    policy.forward(b)
+    heads = policy.gaf.heads
+    assert policy.gaf.has_scene_priors and bool(heads.plane_prior[:2].abs().sum() > 0)
+    assert 0.2 < float(heads.prior_depth) < 10.0
+    # Applied once: later steps (and a reload, they are buffers) keep what the model has.
+    heads.set_depth_prior(3.0)
+    policy.forward(syn.batch(2, SIZE, time_steps=2, seed=1))
+    assert float(heads.prior_depth) == pytest.approx(3.0)
+    off = GafPolicy(_config(stage="world_model", scene_priors=False))
+    off.train()
+    off.forward(b)
+    assert not off.gaf.has_scene_priors
+
+
 def test_world_model_stage_executes_the_init_action_from_a_queue(monkeypatch):
     torch.manual_seed(0)
     policy = GafPolicy(_config(stage="world_model")).eval()

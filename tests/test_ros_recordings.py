@@ -15,10 +15,12 @@ import numpy as np
 import pytest
 from ros_recordings import (
     CAMERAS,
+    CONTAINER_WRITERS,
     Scene,
+    capture_index,
+    check_plan,
     write_mapping,
     write_mcap_foxglove,
-    write_mcap_foxglove_json,
     write_mcap_ros2,
     write_rosbag1,
     write_rosbag2,
@@ -28,57 +30,14 @@ from converters.ros.conversion import iter_frames, plan_input
 from converters.ros.mapping import mapping_from_dict
 from gafdata.cli import main
 from gafdata.errors import GafDataError
-from gafdata.geometry import matrix_to_pose
-
-WRITERS = {
-    "rosbag2_sqlite3": lambda sc, d: write_rosbag2(sc, d / "bag2_sqlite"),
-    "rosbag2_mcap": lambda sc, d: write_rosbag2(sc, d / "bag2_mcap", storage="mcap"),
-    "rosbag1_plain": lambda sc, d: write_rosbag1(sc, d / "plain.bag"),
-    "rosbag1_lz4_legacy_tf": lambda sc, d: write_rosbag1(sc, d / "lz4.bag", "lz4", legacy_tf=True),
-    "rosbag1_bz2": lambda sc, d: write_rosbag1(sc, d / "bz2.bag", "bz2"),
-    "mcap_ros2": lambda sc, d: write_mcap_ros2(sc, d / "ros2.mcap"),
-    "mcap_foxglove": lambda sc, d: write_mcap_foxglove(sc, d / "foxglove.mcap"),
-    "mcap_foxglove_json": lambda sc, d: write_mcap_foxglove_json(sc, d / "foxglove_json.mcap"),
-}
 
 
-def _capture_index(scene: Scene, cam: str, ordinals: np.ndarray) -> np.ndarray:
-    """Frame numbers of the messages a plan selected (the recording skips dropped frames)."""
-    kept = np.array([k for k in range(scene.n_frames) if k not in scene.drop.get(cam, [])])
-    return kept[ordinals]
-
-
-def _check_plan(scene: Scene, plan, atol: float = 1e-5) -> list[list[int]]:
-    """Ground truth vs plan; returns the per-frame capture index of every camera, read from pixels."""
-    for cp in plan.cameras:
-        np.testing.assert_allclose(cp.K, scene.K[cp.name], atol=atol)
-    for ep in plan.episodes:
-        for cam in CAMERAS:
-            k = _capture_index(scene, cam, ep.ordinals[cam])
-            truth = scene.T_cam_from_world(cam, scene.stamps[cam][k])
-            np.testing.assert_allclose(ep.T_cam_from_world[cam], truth, atol=atol)
-        pos, quat = matrix_to_pose(scene.T_world_from_ee(ep.times))
-        np.testing.assert_allclose(ep.state[:, :3], pos, atol=atol)
-        dots = np.abs(np.sum(ep.state[:, 3:7] * quat, axis=1))
-        np.testing.assert_allclose(dots, 1.0, atol=atol)
-        np.testing.assert_allclose(ep.state[:, 7], scene.gripper(ep.times) / 0.04, atol=1e-4)
-        np.testing.assert_allclose(ep.action[:-1], ep.state[1:])
-    sets = []
-    for _e, _f, images in iter_frames(plan, workers=2):
-        assert images is not None
-        reds = [(int(images[c][0, 0, 0]) - 10) / 10 for c in CAMERAS]
-        greens = [int(images[c][0, 0, 1]) for c in CAMERAS]
-        assert all(abs(g - (40 + 80 * i)) <= 3 for i, g in enumerate(greens)), greens
-        sets.append([round(r) for r in reds])
-    return sets
-
-
-@pytest.mark.parametrize("container", list(WRITERS))
+@pytest.mark.parametrize("container", list(CONTAINER_WRITERS))
 def test_every_container_gives_the_ground_truth(container, tmp_path):
     scene = Scene()
-    rec = WRITERS[container](scene, tmp_path)
+    rec = CONTAINER_WRITERS[container](scene, tmp_path)
     plan = plan_input(str(rec), str(write_mapping(scene, tmp_path / "m.yaml")), {})
-    sets = _check_plan(scene, plan)
+    sets = check_plan(scene, plan)
     # Pairing: all three cameras show the same capture; side dropped frame 7, so no set 7.
     assert all(len(set(s)) == 1 for s in sets), sets
     captured = [s[0] for s in sets]
@@ -90,15 +49,11 @@ def test_every_container_gives_the_ground_truth(container, tmp_path):
 def test_sync_under_latency_zero_stamps_and_skew(tmp_path):
     # Receive latency up to 70 ms (> half the 100 ms period): header stamps must drive pairing.
     scene = Scene(latency_ns=(5_000_000, 90_000_000), zero_stamps={}, seed=3)
-    plan = plan_input(
-        str(write_rosbag2(scene, tmp_path / "lat")), str(write_mapping(scene, tmp_path / "m.yaml")), {}
-    )
-    assert all(len(set(s)) == 1 for s in _check_plan(scene, plan))
+    plan = plan_input(str(write_rosbag2(scene, tmp_path / "lat")), str(write_mapping(scene, tmp_path / "m.yaml")), {})
+    assert all(len(set(s)) == 1 for s in check_plan(scene, plan))
     # Zero stamps fall back to the receive time, and are counted.
     scene = Scene(latency_ns=(1_000_000, 4_000_000), zero_stamps={"front": [3, 4]}, seed=4)
-    plan = plan_input(
-        str(write_rosbag2(scene, tmp_path / "zero")), str(write_mapping(scene, tmp_path / "m.yaml")), {}
-    )
+    plan = plan_input(str(write_rosbag2(scene, tmp_path / "zero")), str(write_mapping(scene, tmp_path / "m.yaml")), {})
     assert next(c for c in plan.cameras if c.name == "front").zero_stamps == 2
     assert any("zero header.stamp" in w for w in plan.warnings)
     # A clock skew of 65 ms (beyond the 50 ms slop) pairs side with the wrong frame ...
@@ -123,8 +78,8 @@ def test_resampling_and_episode_markers(tmp_path):
     m = write_mapping(scene, tmp_path / "m.yaml", episode_marker="/episode_start", fps=5)
     plan = plan_input(str(rec), str(m), {})
     assert len(plan.episodes) == 2
-    first = _capture_index(scene, "front", plan.episodes[0].ordinals["front"])
-    second = _capture_index(scene, "front", plan.episodes[1].ordinals["front"])
+    first = capture_index(scene, "front", plan.episodes[0].ordinals["front"])
+    second = capture_index(scene, "front", plan.episodes[1].ordinals["front"])
     assert first.max() < 12 <= second.min()
     assert np.all(np.diff(first) == 2)  # 10 Hz cameras resampled to 5 fps: every other image, none twice
     assert plan.episodes[0].source_id.endswith("#0") and plan.episodes[1].source_id.endswith("#1")
@@ -138,7 +93,7 @@ def test_depth_is_carried_losslessly(tmp_path):
     n = 0
     for _e, f, images in iter_frames(plan):
         for cam in ("front", "wrist"):
-            k = _capture_index(scene, cam, ep.ordinals[cam][f : f + 1])[0]
+            k = capture_index(scene, cam, ep.ordinals[cam][f : f + 1])[0]
             got = images[f"depth.{cam}"]
             assert got.dtype == np.uint16 and got.shape == (scene.height, scene.width, 1)
             np.testing.assert_array_equal(got[..., 0], scene.depth_image(cam, k))
@@ -163,7 +118,7 @@ def test_inspect_suggests_a_working_mapping(tmp_path):
     counts = {t["topic"]: (t["count"], t["count_in_summary"]) for t in report["topics"]}
     assert counts["/side/image_raw"] == (scene.n_frames - 1, scene.n_frames - 1)
     plan = plan_input(str(rec), None, {})  # no --mapping: the suggestion is used
-    assert all(len(set(s)) == 1 for s in _check_plan(scene, plan))
+    assert all(len(set(s)) == 1 for s in check_plan(scene, plan))
 
 
 def _read_table(out: Path):
@@ -195,13 +150,13 @@ def test_cli_end_to_end_calibration_in_dataset(tmp_path, capsys):
         np.testing.assert_allclose(
             calib[:, i, :9].reshape(-1, 3, 3), np.broadcast_to(scene.K[cam], (len(ep), 3, 3)), atol=1e-5
         )
-        k = _capture_index(scene, cam, ep.ordinals[cam])
+        k = capture_index(scene, cam, ep.ordinals[cam])
         truth = scene.T_cam_from_world(cam, scene.stamps[cam][k])
         np.testing.assert_allclose(calib[:, i, 9:].reshape(-1, 4, 4), truth, atol=1e-5)
     import cv2
 
     for f, cell in enumerate(rows["depth.wrist"]):
-        k = _capture_index(scene, "wrist", ep.ordinals["wrist"][f : f + 1])[0]
+        k = capture_index(scene, "wrist", ep.ordinals["wrist"][f : f + 1])[0]
         depth = cv2.imdecode(np.frombuffer(cell["bytes"], np.uint8), cv2.IMREAD_UNCHANGED)
         np.testing.assert_array_equal(depth.reshape(scene.height, scene.width), scene.depth_image("wrist", k))
     sync = np.array(rows["sync"])
@@ -328,21 +283,15 @@ def test_resize_undistort_and_body_frame_camera(tmp_path):
         cams["side"].K,
         [[K[0, 0] / 2, 0, (K[0, 2] + 0.5) / 2 - 0.5], [0, K[1, 1] / 2, (K[1, 2] + 0.5) / 2 - 0.5], [0, 0, 1]],
     )
-    assert (
-        cams["side"].size == (32, 24)
-        and cams["front"].undistort is not None
-        and cams["wrist"].undistort is None
-    )
+    assert cams["side"].size == (32, 24) and cams["front"].undistort is not None and cams["wrist"].undistort is None
     np.testing.assert_allclose(cams["front"].K, scene.K["front"])  # undistorted images keep the recorded K
     # A camera frame in ROS body axes (x forward, z up) is turned into the optical convention.
     from converters.ros.conversion import T_BODY_FROM_OPTICAL
     from gafdata.geometry import invert_transform
 
     ep = plan.episodes[0]
-    k = _capture_index(scene, "wrist", ep.ordinals["wrist"])
+    k = capture_index(scene, "wrist", ep.ordinals["wrist"])
     body = scene.T_cam_from_world("wrist", scene.stamps["wrist"][k])
-    np.testing.assert_allclose(
-        ep.T_cam_from_world["wrist"], invert_transform(T_BODY_FROM_OPTICAL) @ body, atol=1e-9
-    )
+    np.testing.assert_allclose(ep.T_cam_from_world["wrist"], invert_transform(T_BODY_FROM_OPTICAL) @ body, atol=1e-9)
     for _e, _f, im in iter_frames(plan):
         assert im["side"].shape == (24, 32, 3) and im["front"].shape == (48, 64, 3)

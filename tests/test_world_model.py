@@ -57,9 +57,7 @@ def test_shapes_for_two_and_three_views(V: int) -> None:
      + g.quats[..., :3].sum()).backward()  # fmt: skip
     # Every parameter is used, except DPT's refinenet4.resConfUnit1 (the deepest fusion has no skip
     # input; the module exists so MASt3R checkpoints map one to one).
-    no_grad = [
-        n for n, p in model.named_parameters() if p.grad is None and "refinenet4.resConfUnit1" not in n
-    ]
+    no_grad = [n for n, p in model.named_parameters() if p.grad is None and "refinenet4.resConfUnit1" not in n]
     assert no_grad == []
 
 
@@ -85,9 +83,7 @@ def test_each_view_attends_to_all_others() -> None:
         # Views 2 and 3 form one unordered set for view 1 (cross-attention over their concatenation).
         swapped = model(images[:, [0, 2, 1]], K[:, [0, 2, 1]])
         torch.testing.assert_close(swapped.means[0, :HW], base.means[0, :HW], atol=1e-5, rtol=1e-4)
-        torch.testing.assert_close(
-            swapped.means[0, HW : 2 * HW], base.means[0, 2 * HW :], atol=1e-5, rtol=1e-4
-        )
+        torch.testing.assert_close(swapped.means[0, HW : 2 * HW], base.means[0, 2 * HW :], atol=1e-5, rtol=1e-4)
         # The intrinsics token matters.
         K2 = K.clone()
         K2[:, 1, 0, 0] *= 1.5
@@ -266,15 +262,70 @@ def test_view_pose_head_moves_other_views_rigidly() -> None:
     torch.testing.assert_close(g1.means[0, :HW], g0.means[0, :HW])  # view 1 is the frame itself
     for v in (1, 2):
         sl = slice(v * HW, (v + 1) * HW)
-        torch.testing.assert_close(
-            g1.means[0, sl], geo.transform_points(T[v], g0.means[0, sl]), atol=1e-5, rtol=1e-5
-        )
-        torch.testing.assert_close(
-            g1.delta_means[0, sl], g0.delta_means[0, sl] @ T[v, :3, :3].T, atol=1e-6, rtol=1e-5
-        )
+        torch.testing.assert_close(g1.means[0, sl], geo.transform_points(T[v], g0.means[0, sl]), atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(g1.delta_means[0, sl], g0.delta_means[0, sl] @ T[v, :3, :3].T, atol=1e-6, rtol=1e-5)
         torch.testing.assert_close(
             geo.quat_to_matrix(g1.quats[0, sl]),
             T[v, :3, :3] @ geo.quat_to_matrix(g0.quats[0, sl]),
             atol=1e-5,
             rtol=0,
         )
+
+
+def _look_down_rig() -> torch.Tensor:
+    """Two cameras 1.2 m above the plane z = 0, looking down at it obliquely (T_cam_from_world)."""
+    Ts = []
+    for x in (0.3, -0.3):
+        eye = torch.tensor([x, -0.8, 1.2], dtype=torch.float64)
+        z = -eye / eye.norm()  # looking at the world origin
+        xa = torch.linalg.cross(z, torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+        xa = xa / xa.norm()
+        ya = torch.linalg.cross(z, xa)
+        R_wc = torch.stack([xa, ya, z], dim=1)
+        Ts.append(geo.invert_transform(geo.make_transform(R_wc, eye)))
+    return torch.stack(Ts).float()
+
+
+def test_scene_priors_start_every_view_on_the_table_plane() -> None:
+    torch.manual_seed(0)
+    model = GaussianActionField(small_config())
+    T = _look_down_rig()
+    assert not model.has_scene_priors
+    info = model.set_scene_priors(T, plane_height=0.0)
+    assert model.has_scene_priors
+    assert info["depth"] == pytest.approx(float(T[0, 2, 3]), abs=1e-6)
+    assert info["rig_baseline_m"] == pytest.approx(0.6, abs=1e-5)
+    with torch.no_grad():
+        for h in model.heads.center_heads:
+            h.head[4].weight.zero_()
+        model.heads.view_pose[2].weight.zero_()
+    images, K = inputs(1, 2)
+    g = model(images, K).to_world(T[None, 0])
+    # Every pixel of both views starts on z = 0 (all rays of this rig hit the plane within 3x depth).
+    assert g.means[0, :, 2].abs().max() < 1e-3
+    # The priors are buffers: saved and restored with the weights.
+    fresh = GaussianActionField(small_config())
+    fresh.load_state_dict(model.state_dict())
+    assert fresh.has_scene_priors
+    torch.testing.assert_close(fresh(images, K).means, model(images, K).means)
+    # Rays that miss the plane (camera looking up) start at 3x the prior depth instead.
+    from gafmodel.heads import plane_depth
+
+    rays = torch.tensor([[0.0, 0.0, 1.0]]).reshape(1, 3, 1, 1)
+    behind = torch.tensor([[0.0, 0.0, 1.0, -2.0]])  # the plane z = -2: behind the camera
+    assert float(plane_depth(rays, behind, far=4.5)) == pytest.approx(4.5)
+    assert float(plane_depth(rays, torch.zeros(1, 4), far=4.5)) == pytest.approx(4.5)  # no plane
+    ahead = torch.tensor([[0.0, 0.0, 1.0, 2.0]])
+    assert float(plane_depth(rays, ahead, far=4.5)) == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="V, 4, 4"):
+        model.set_scene_priors(torch.eye(4))
+
+
+def test_image_skip_heads_config() -> None:
+    cfg = small_config(image_skip_heads=("centres", "params"))
+    model = GaussianActionField(cfg)
+    assert model.heads.center_heads[0].extra_conv is not None
+    assert model.heads.motion_heads[0].extra_conv is None
+    assert GafModelConfig.from_dict(cfg.to_dict()).image_skip_heads == ("centres", "params")
+    with pytest.raises(ValueError, match="unknown heads"):
+        small_config(image_skip_heads=("depth",))

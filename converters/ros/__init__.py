@@ -24,14 +24,19 @@ def detect(inputs: list[str]) -> bool:
 
 
 def add_arguments(group: argparse._ArgumentGroup) -> None:
-    group.add_argument(
-        "--mapping", default=None, help="mapping YAML (default: what `gafdata inspect` suggests)"
-    )
-    group.add_argument(
-        "--fps", type=int, default=None, help="output frames per second (overrides the mapping)"
-    )
+    group.add_argument("--mapping", default=None, help="mapping YAML (default: what `gafdata inspect` suggests)")
+    group.add_argument("--fps", type=int, default=None, help="output frames per second (overrides the mapping)")
     group.add_argument("--task", default=None, help="task text of every episode (overrides the mapping)")
     group.add_argument("--resume", action="store_true", help="continue an interrupted multi-input conversion")
+    group.add_argument(
+        "--vcodec",
+        choices=["copy", "h264", "hevc", "libsvtav1", "av1"],
+        default="copy",
+        help="video codec of the stored images: copy (default): store each JPEG camera's recorded frames as "
+        "they are (MJPEG video: no decoding or re-encoding, bit-exact to the recording and the fastest, but "
+        "larger files; raw, resized or undistorted cameras get h264); h264 (x264's ultrafast preset, about "
+        "15x less CPU than LeRobot's AV1 at a similar size and quality), hevc, or libsvtav1 (= av1)",
+    )
 
 
 def convert(inputs: list[str], args: argparse.Namespace) -> Path:

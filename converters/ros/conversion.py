@@ -29,8 +29,10 @@ from converters.ros.messages import (
     CameraInfo,
     FrameError,
     classify,
+    compressed_data,
     decode_depth,
     decode_image,
+    jpeg_layout_of,
     parse_camera_info,
     parse_joint_state,
     parse_pose,
@@ -44,6 +46,7 @@ from converters.ros.sync import effective_stamps, error_summary, hold, interpola
 from converters.ros.tf import TFBuffer, TFError
 from gafdata.errors import ConversionError, GafDataError, RecordingError, one_line
 from gafdata.geometry import invert_transform, matrix_to_pose, pose_to_matrix
+from gafdata.video import encode_jpeg, encoded_frame, jpeg_layout
 
 log = logging.getLogger(__name__)
 
@@ -82,6 +85,9 @@ class CameraPlan:
 
     ``K (3, 3)`` is for the stored image (after undistortion and resize); ``size`` is the stored
     ``(width, height)``; ``source_size`` the recorded one; ``undistort`` holds ``(K_rec, D, model)``.
+    ``jpeg`` is the ``(width, height, pix_fmt)`` of the stream's first image when it is a JPEG that
+    can be stored as recorded; ``copy`` says that pass 2 stores the JPEG frames as they are
+    (``--vcodec copy``).
     """
 
     name: str
@@ -94,6 +100,8 @@ class CameraPlan:
     undistort: tuple[np.ndarray, np.ndarray, str] | None = None
     zero_stamps: int = 0
     depth: DepthPlan | None = None
+    jpeg: tuple[int, int, str] | None = None
+    copy: bool = False
 
 
 @dataclass
@@ -176,16 +184,12 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
             if topic is None:
                 return
             if topic not in rec.topics:
-                raise RecordingError(
-                    f"{p}: {what} topic {topic!r} is not in the recording (run `gafdata inspect {p}`)"
-                )
+                raise RecordingError(f"{p}: {what} topic {topic!r} is not in the recording (run `gafdata inspect {p}`)")
             info = rec.topics[topic]
             if info.problem:
                 raise RecordingError(f"{p}: {what} topic {topic}: {info.problem}")
             if kinds and classify(info.msgtype) not in kinds:
-                raise RecordingError(
-                    f"{p}: {what} topic {topic} has type {info.msgtype}, expected {'/'.join(kinds)}"
-                )
+                raise RecordingError(f"{p}: {what} topic {topic} has type {info.msgtype}, expected {'/'.join(kinds)}")
 
         for cam in mapping.cameras:
             need(cam.topic, f"camera {cam.name}", ("image", "compressed_image"))
@@ -211,6 +215,7 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
         receive: dict[str, array] = {c.name: array("q") for c in mapping.cameras}
         frame_ids: dict[str, str] = {}
         first_size: dict[str, tuple[int, int]] = {}
+        first_jpeg: dict[str, tuple[int, int, str] | None] = {}
         first_error: dict[str, str] = {}
         infos: dict[str, CameraInfo] = {}
         info_changes: dict[str, int] = {}
@@ -238,8 +243,10 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
                         if cams[0].name not in first_size:
                             try:
                                 img = decode_image(msg, classify(info.msgtype) or "", what=f"{p}: {topic}")
+                                layout = jpeg_layout_of(msg) if classify(info.msgtype) == "compressed_image" else None
                                 for c in cams:
                                     first_size[c.name] = (img.shape[1], img.shape[0])
+                                    first_jpeg[c.name] = layout
                             except FrameError as e:
                                 first_error.setdefault(cams[0].name, one_line(str(e)))
                     else:
@@ -309,9 +316,7 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
             n = len(header[cam.name])
             expect = rec.topics[cam.topic].count
             if expect and n != expect:
-                warnings.append(
-                    f"{p}: topic {cam.topic}: read {n} messages, the file's summary lists {expect}"
-                )
+                warnings.append(f"{p}: topic {cam.topic}: read {n} messages, the file's summary lists {expect}")
     if tf.reparented:
         warnings.append(f"{p}: TF frames changed parent during the recording: {', '.join(tf.reparented[:3])}")
 
@@ -324,32 +329,27 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
             raise RecordingError(f"{p}: camera {cam.name}: topic {cam.topic} has no messages")
         st, zeros = effective_stamps(np.array(header[cam.name]), np.array(receive[cam.name]))
         if zeros:
-            warnings.append(
-                f"{p}: camera {cam.name}: {zeros} images have a zero header.stamp; used their receive time"
-            )
+            warnings.append(f"{p}: camera {cam.name}: {zeros} images have a zero header.stamp; used their receive time")
         stamps[cam.name] = st + cam.time_offset_ns
         frame = cam.frame or frame_ids.get(cam.name)
         if not frame:
             raise RecordingError(
-                f"{p}: camera {cam.name}: the images on {cam.topic} carry no frame_id; "
-                f"set cameras.{cam.name}.frame"
+                f"{p}: camera {cam.name}: the images on {cam.topic} carry no frame_id; set cameras.{cam.name}.frame"
             )
         frames[cam.name] = frame
         if cam.name not in first_size:
             why = first_error.get(cam.name, "no decodable image")
             raise RecordingError(
-                f"{p}: camera {cam.name}: no image on {cam.topic} can be decoded ({why}); "
-                "the stream is corrupt"
+                f"{p}: camera {cam.name}: no image on {cam.topic} can be decoded ({why}); the stream is corrupt"
             )
         size = first_size[cam.name]
         kind = classify(rec.topics[cam.topic].msgtype) or "image"
         cp = _camera_plan(p, cam, kind, size, infos.get(cam.name), info_changes.get(cam.name, 0), zeros)
+        cp.jpeg = first_jpeg.get(cam.name)
         if cam.depth:
             if cam.name not in d_first:
                 why = first_error.get(f"depth {cam.name}", "no message")
-                raise RecordingError(
-                    f"{p}: camera {cam.name}: no depth image on {cam.depth} can be decoded ({why})"
-                )
+                raise RecordingError(f"{p}: camera {cam.name}: no depth image on {cam.depth} can be decoded ({why})")
             dsize, dtype = d_first[cam.name]
             if dsize != size:
                 raise RecordingError(
@@ -365,9 +365,7 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
     world = mapping.world_frame
     lo, hi = -(2**62), 2**62
     if world is None:
-        raise ConversionError(
-            f"{p}: no world_frame in the mapping and no TF to guess it from; set world_frame"
-        )
+        raise ConversionError(f"{p}: no world_frame in the mapping and no TF to guess it from; set world_frame")
     for cp in cam_plans:
         try:
             span = tf.chain_span(world, frames[cp.name])
@@ -426,9 +424,7 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
             depth_idx = {c: v[ok] for c, v in depth_idx.items()}
             sync = sync.select(ok, f"no {cp.name} depth within the slop")
         if dz:
-            warnings.append(
-                f"{p}: camera {cp.name}: {dz} depth images have a zero header.stamp; used receive time"
-            )
+            warnings.append(f"{p}: camera {cp.name}: {dz} depth images have a zero header.stamp; used receive time")
     dropped = dict(sync.dropped)
     if len(sync) == 0:
         raise ConversionError(f"{p}: no frame set has a depth image within the slop; check the depth topics")
@@ -457,9 +453,7 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
             raise RecordingError(f"{p}: gripper topic {gtopic} has no messages")
         held, before = hold(np.array(grip_t), np.array(grip_v), sync.times)
         if before:
-            warnings.append(
-                f"{p}: gripper: {before} frames precede the first gripper message; held its first value"
-            )
+            warnings.append(f"{p}: gripper: {before} frames precede the first gripper message; held its first value")
         grip = mapping.gripper.normalise(held[:, 0])
     state = np.concatenate([pos, quat, grip[:, None]], axis=1).astype(np.float32)
 
@@ -490,9 +484,7 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
             )
         )
         if b - a <= mapping.dt_frames:
-            warnings.append(
-                f"{p}: episode {k} has {b - a} frames, not more than dt_frames={mapping.dt_frames}"
-            )
+            warnings.append(f"{p}: episode {k} has {b - a} frames, not more than dt_frames={mapping.dt_frames}")
     return InputPlan(
         path=str(path),
         mapping=mapping,
@@ -556,8 +548,7 @@ def _camera_plan(
             model = info.distortion_model or "plumb_bob"
             if model not in ("plumb_bob", "rational_polynomial", "equidistant"):
                 raise RecordingError(
-                    f"{p}: camera {cam.name}: distortion model {model!r} is not supported; "
-                    "set undistort: false"
+                    f"{p}: camera {cam.name}: distortion model {model!r} is not supported; set undistort: false"
                 )
             undistort = (K.copy(), info.D.copy(), model)
         elif nonzero:
@@ -604,7 +595,9 @@ def _episode_bounds(times: np.ndarray, markers: list[int], marker_topic: str | N
 
 # ── pass 2 ──────────────────────────────────────────────────────────────
 class _ImageMaker:
-    """Decode, undistort and resize one camera's images (thread-safe; maps built once)."""
+    """Decode, undistort and resize one camera's images (thread-safe; maps built once); for a camera
+    whose JPEG frames are copied (``cp.copy``), wrap each recorded JPEG in an
+    :class:`~gafdata.video.EncodedFrame` without decoding it."""
 
     def __init__(self, rec: Any, cp: CameraPlan, path: str):
         self.rec, self.cp, self.path = rec, cp, path
@@ -615,9 +608,7 @@ class _ImageMaker:
             K_rec, D, model = cp.undistort
             w, h = cp.source_size
             if model == "equidistant":
-                self._maps = cv2.fisheye.initUndistortRectifyMap(
-                    K_rec, D[:4], np.eye(3), K_rec, (w, h), cv2.CV_16SC2
-                )
+                self._maps = cv2.fisheye.initUndistortRectifyMap(K_rec, D[:4], np.eye(3), K_rec, (w, h), cv2.CV_16SC2)
             else:
                 self._maps = cv2.initUndistortRectifyMap(K_rec, D, np.eye(3), K_rec, (w, h), cv2.CV_16SC2)
 
@@ -629,12 +620,19 @@ class _ImageMaker:
             msg = self.rec.decode(self.cp.topic, raw)
         except Exception as e:
             raise FrameError(f"{what}: message cannot be deserialised ({type(e).__name__})") from e
+        if self.cp.copy:
+            assert self.cp.jpeg is not None
+            w, h, pix_fmt = self.cp.jpeg
+            data = compressed_data(msg)
+            if jpeg_layout(data) == self.cp.jpeg:  # stored as recorded, never decoded here
+                return encoded_frame(data.tobytes(), w, h, pix_fmt)
         img = decode_image(msg, self.cp.kind, what=what)
         if (img.shape[1], img.shape[0]) != self.cp.source_size:
             raise FrameError(
-                f"{what}: image is {img.shape[1]}x{img.shape[0]}, "
-                f"the stream's first was {self.cp.source_size}"
+                f"{what}: image is {img.shape[1]}x{img.shape[0]}, the stream's first was {self.cp.source_size}"
             )
+        if self.cp.copy:  # decodable, but not a JPEG of the stream's layout (PNG, 4:2:2, ...): re-encode
+            return encoded_frame(encode_jpeg(img, pix_fmt), w, h, pix_fmt)
         if self._maps is not None:
             img = cv2.remap(img, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
         if self.cp.size != self.cp.source_size:
@@ -741,9 +739,7 @@ def iter_frames(plan: InputPlan, workers: int = 1):
         while next_i < len(order):
             res = ready(order[next_i], block=True)
             if res is False:
-                raise RecordingError(
-                    f"{plan.path}: frame {order[next_i]} lost its images between the two reads"
-                )
+                raise RecordingError(f"{plan.path}: frame {order[next_i]} lost its images between the two reads")
             yield (*order[next_i], res)
             next_i += 1
 
@@ -765,9 +761,7 @@ def write_plans(plans: Sequence[InputPlan], writer: Any, workers: int = 1) -> di
         for e, f, images in iter_frames(sub, workers):
             ep = todo[e]
             if images is not None:
-                extra = {
-                    SYNC_KEY: np.array([(ep.times[f] - ep.times[0]) / 1e9, ep.errors[f]], dtype=np.float32)
-                }
+                extra = {SYNC_KEY: np.array([(ep.times[f] - ep.times[0]) / 1e9, ep.errors[f]], dtype=np.float32)}
                 for c in plan.cameras:
                     if c.depth is not None:
                         extra[depth_key(c.name)] = images.pop(depth_key(c.name))
@@ -821,16 +815,28 @@ def plan_all(
     if workers > 1 and len(inputs) > 1:
         import multiprocessing as mp
 
-        with ProcessPoolExecutor(
-            max_workers=min(workers, len(inputs)), mp_context=mp.get_context("spawn")
-        ) as ex:
+        with ProcessPoolExecutor(max_workers=min(workers, len(inputs)), mp_context=mp.get_context("spawn")) as ex:
             futs = [ex.submit(plan_input, str(p), mapping_file, overrides) for p in inputs]
             return [f.result() for f in futs]
     return [plan_input(str(p), mapping_file, overrides) for p in inputs]
 
 
+def _plan_copies(plans: Sequence[InputPlan]) -> None:
+    """``--vcodec copy``: store a camera's recorded JPEG frames as they are when every input records
+    it as JPEG of one layout, stored at the recorded size without undistortion; the other cameras
+    are encoded."""
+    for i, cp in enumerate(plans[0].cameras):
+        same = [plan.cameras[i] for plan in plans]
+        ok = cp.jpeg is not None and all(
+            c.jpeg == cp.jpeg and c.undistort is None and c.size == c.source_size for c in same
+        )
+        for c in same:
+            c.copy = ok
+
+
 def convert(inputs: Sequence[str], args: argparse.Namespace) -> Path:
     """``gafdata convert`` for ROS / MCAP recordings (see module docstring)."""
+    from gafdata.video import RECORDING_VCODEC
     from gafdata.writer import CameraSpec, FramePairWriter
 
     inputs = [str(i) for i in inputs]
@@ -843,14 +849,19 @@ def convert(inputs: Sequence[str], args: argparse.Namespace) -> Path:
         b = [(c.name, c.size) for c in plan.cameras]
         if a != b:
             raise ConversionError(
-                f"{plan.path}: cameras {b} differ from {first.path}'s {a}; "
-                "use one mapping with resize: for every input"
+                f"{plan.path}: cameras {b} differ from {first.path}'s {a}; use one mapping with resize: for every input"
             )
     for plan in plans:
         for w in plan.warnings:
             log.warning("%s", w)
     mapping = first.mapping
     cameras = [CameraSpec(c.name, c.role, c.size[0], c.size[1]) for c in first.cameras]
+    video = not getattr(args, "images", False)
+    vcodec = getattr(args, "vcodec", None) or RECORDING_VCODEC
+    if vcodec == "copy":
+        vcodec = RECORDING_VCODEC  # for the cameras whose frames cannot be copied
+        if video:
+            _plan_copies(plans)
     source = {
         "kind": "ros",
         "inputs": [str(Path(i).resolve()) for i in inputs],
@@ -872,7 +883,8 @@ def convert(inputs: Sequence[str], args: argparse.Namespace) -> Path:
         cameras=cameras,
         source=source,
         dt_frames=mapping.dt_frames,
-        video=not getattr(args, "images", False),
+        video=video,
+        vcodec=vcodec,
         world_frame=mapping.world_frame or "world",
         ee_frame=mapping.ee_frame or (mapping.ee_pose_topic or "ee"),
         extra_features=extra_features,
@@ -882,9 +894,7 @@ def convert(inputs: Sequence[str], args: argparse.Namespace) -> Path:
     ) as writer:
         summary = write_plans(plans, writer, workers)
         if summary["episodes"] == 0 and not writer.completed_sources:
-            raise ConversionError(
-                f"{', '.join(inputs)}: no frame could be written (every frame set was dropped)"
-            )
+            raise ConversionError(f"{', '.join(inputs)}: no frame could be written (every frame set was dropped)")
     _print_summary(plans, summary)
     return Path(args.out)
 
@@ -897,16 +907,14 @@ def _print_summary(plans: Sequence[InputPlan], summary: dict[str, Any]) -> None:
         for k, v in plan.dropped.items():
             dropped[k] = dropped.get(k, 0) + v
         zeros += sum(c.zero_stamps for c in plan.cameras)
+    copied = [c.name for c in plans[0].cameras if c.copy] if plans else []
     print(
         f"gafdata convert: {summary['episodes']} episodes, {summary['frames']} frames"
-        + (
-            f" ({summary['skipped_sources']} episodes already converted)"
-            if summary["skipped_sources"]
-            else ""
-        )
+        + (f" ({summary['skipped_sources']} episodes already converted)" if summary["skipped_sources"] else "")
         + f"; sync error ms: mean {e['mean'] * 1e3:.2f}, median {e['median'] * 1e3:.2f}, "
         f"p95 {e['p95'] * 1e3:.2f}, max {e['max'] * 1e3:.2f}"
         + (f"; {zeros} zero stamps replaced by receive time" if zeros else "")
+        + (f"; recorded JPEG copied: {', '.join(copied)}" if copied else "")
         + ("; dropped: " + ", ".join(f"{k}: {v}" for k, v in sorted(dropped.items())) if dropped else ""),
         file=sys.stderr,
     )

@@ -22,8 +22,10 @@ __all__ = [
     "FrameError",
     "Transform",
     "classify",
+    "compressed_data",
     "decode_depth",
     "decode_image",
+    "jpeg_layout_of",
     "parse_camera_info",
     "parse_joint_state",
     "parse_pose",
@@ -80,9 +82,7 @@ def _bytes(data: Any) -> np.ndarray:
         data = base64.b64decode(data)
     if isinstance(data, np.ndarray):
         return data.view(np.uint8).reshape(-1)
-    return np.frombuffer(
-        bytes(data) if not isinstance(data, bytes | bytearray | memoryview) else data, np.uint8
-    )
+    return np.frombuffer(bytes(data) if not isinstance(data, bytes | bytearray | memoryview) else data, np.uint8)
 
 
 def _frame_id(value: Any) -> str:
@@ -145,9 +145,7 @@ def _raw_pixels(msg: Any, what: str) -> tuple[np.ndarray, str]:
         rows, row_bytes = h, w * ch * depth
     step = step or row_bytes
     if h <= 0 or w <= 0 or step < row_bytes or data.size < step * (rows - 1) + row_bytes:
-        raise FrameError(
-            f"{what}: {enc} {w}x{h} (step {step}) needs {step * rows} bytes, the message has {data.size}"
-        )
+        raise FrameError(f"{what}: {enc} {w}x{h} (step {step}) needs {step * rows} bytes, the message has {data.size}")
     if data.size < step * rows:
         data = np.concatenate([data, np.zeros(step * rows - data.size, np.uint8)])
     rowsarr = data[: step * rows].reshape(rows, step)[:, :row_bytes]
@@ -157,6 +155,20 @@ def _raw_pixels(msg: Any, what: str) -> tuple[np.ndarray, str]:
         dt = np.dtype("f4" if depth == 4 else "u2").newbyteorder(">" if big else "<")
         px = np.ascontiguousarray(rowsarr).view(dt).reshape(rows, w, ch).astype(dt.newbyteorder("="))
     return px, enc
+
+
+def compressed_data(msg: Any) -> np.ndarray:
+    """The ``data`` bytes of a ``CompressedImage`` (ROS or Foxglove) as a ``uint8`` array."""
+    return _bytes(_get(msg, "data", default=b""))
+
+
+def jpeg_layout_of(msg: Any) -> tuple[int, int, str] | None:
+    """``(width, height, pix_fmt)`` when a ``CompressedImage`` holds a JPEG that can be stored as
+    recorded (see :func:`gafdata.video.jpeg_layout`), else ``None``."""
+    from gafdata.video import jpeg_layout
+
+    fmt = str(_get(msg, "format", default="")).lower()
+    return None if "compresseddepth" in fmt else jpeg_layout(compressed_data(msg))
 
 
 def decode_image(msg: Any, kind: str, what: str = "image") -> np.ndarray:
@@ -173,11 +185,16 @@ def decode_image(msg: Any, kind: str, what: str = "image") -> np.ndarray:
             raise FrameError(f"{what}: a compressedDepth stream is depth, not colour (map it as depth)")
         if data.size == 0:
             raise FrameError(f"{what}: empty compressed image")
+        if data.size > 3 and data[0] == 0xFF and data[1] == 0xD8:
+            # JPEG is always 8-bit: let libjpeg write RGB directly (no BGR pass, about 10 % faster);
+            # EXIF orientation is ignored, as IMREAD_UNCHANGED does (K describes the stored pixels).
+            img = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB | cv2.IMREAD_IGNORE_ORIENTATION)
+            if img is None:
+                raise FrameError(f"{what}: corrupt {fmt or 'jpeg'} image ({data.size} bytes cannot be decoded)")
+            return img
         img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
         if img is None:
-            raise FrameError(
-                f"{what}: corrupt {fmt or 'compressed'} image ({data.size} bytes cannot be decoded)"
-            )
+            raise FrameError(f"{what}: corrupt {fmt or 'compressed'} image ({data.size} bytes cannot be decoded)")
         if img.dtype == np.uint16:
             img = (img >> 8).astype(np.uint8)
         if img.ndim == 2:

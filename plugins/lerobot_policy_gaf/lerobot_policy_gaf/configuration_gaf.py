@@ -64,6 +64,12 @@ class GafConfig(PreTrainedConfig):
             large 128), capped at the camera resolution. A multiple of 16.
         refiner_x0_source: clean-sample estimate of each DDIM step: ``points`` (the paper: rigid fit of
             the rendered gripper points moved by the predicted D) or ``eps`` (from the predicted noise).
+        scene_priors: at the first world-model training step, start GAF at the input rig's geometry read
+            from that batch's extrinsics (workspace depth, rig pose, and the plane below), standing in
+            for MASt3R's weights when training from scratch (see ``GaussianActionField.set_scene_priors``).
+            Ignored by ``large`` and by a model that already has them.
+        prior_plane_height: world z (m) of the table plane used as the starting surface (our PyBullet
+            scenes: 0.0); None starts from a constant depth instead.
         lpips_weight: LPIPS (VGG) weight of the world-model loss (paper 0.05; skipped if weights absent).
         render_backend: renderer backend for GAF (``auto``: gsplat on CUDA, torch otherwise).
         render_background: RGB in [0, 1] composited behind the Gaussians (the simulator's is white).
@@ -93,6 +99,8 @@ class GafConfig(PreTrainedConfig):
     guidance_mesh: str = "collision"
     refiner_image_size: int | None = None
     refiner_x0_source: str = "points"
+    scene_priors: bool = True
+    prior_plane_height: float | None = None
     lpips_weight: float = 0.05
     render_backend: str = "auto"
     render_background: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0])
@@ -135,13 +143,9 @@ class GafConfig(PreTrainedConfig):
         if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
             raise ValueError("policy.num_inference_steps must be in [1, policy.num_train_timesteps]")
         if self.refiner_x0_source not in ("points", "eps"):
-            raise ValueError(
-                f"policy.refiner_x0_source must be 'points' or 'eps', got {self.refiner_x0_source!r}"
-            )
+            raise ValueError(f"policy.refiner_x0_source must be 'points' or 'eps', got {self.refiner_x0_source!r}")
         if self.guidance_mesh not in ("collision", "visual"):
-            raise ValueError(
-                f"policy.guidance_mesh must be 'collision' or 'visual', got {self.guidance_mesh!r}"
-            )
+            raise ValueError(f"policy.guidance_mesh must be 'collision' or 'visual', got {self.guidance_mesh!r}")
 
     # -- LeRobot hooks -------------------------------------------------------------------------------
     @property

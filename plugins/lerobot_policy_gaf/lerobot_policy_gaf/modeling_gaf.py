@@ -185,9 +185,7 @@ class GafPolicy(PreTrainedPolicy):
         state = load_file(str(ckpt / "model.safetensors"))
         sub = {k[len("gaf.") :]: v for k, v in state.items() if k.startswith("gaf.")}
         if not sub:
-            raise WorldModelNotFoundError(
-                f"policy.world_model_path={path}: the checkpoint holds no GAF weights"
-            )
+            raise WorldModelNotFoundError(f"policy.world_model_path={path}: the checkpoint holds no GAF weights")
         assert self.gaf is not None
         own = self.gaf.state_dict()
         missing = sorted(set(own) - set(sub))
@@ -235,8 +233,7 @@ class GafPolicy(PreTrainedPolicy):
         missing = [c for c in cams if c not in self._layout or IMAGE_PREFIX + c not in batch]
         if missing:
             raise GafDataError(
-                f"cameras {missing}: no image or calibration in the batch "
-                f"(calibration has {sorted(self._layout)})"
+                f"cameras {missing}: no image or calibration in the batch (calibration has {sorted(self._layout)})"
             )
         calib = batch[CALIBRATION_KEY].float()
         if calib.shape[-1] != len(self.config.calibration_names):
@@ -255,9 +252,7 @@ class GafPolicy(PreTrainedPolicy):
     @staticmethod
     def _ee(state: Tensor) -> tuple[Tensor, Tensor]:
         """``T_world_from_ee (*, 4, 4)`` and opening ``(*)`` from 8-d states."""
-        return pose_to_matrix(state[..., :3].float(), state[..., 3:7].float()), state[..., 7].float().clamp(
-            0, 1
-        )
+        return pose_to_matrix(state[..., :3].float(), state[..., 3:7].float()), state[..., 7].float().clamp(0, 1)
 
     # -- training ------------------------------------------------------------------------------------
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Any]]:
@@ -284,6 +279,8 @@ class GafPolicy(PreTrainedPolicy):
             cfg.world_model_cameras,
             cfg.target_cameras,
         )
+        if cfg.scene_priors and self.training and not self.gaf.has_scene_priors:
+            self.gaf.set_scene_priors(pair.T_cam_from_world_inputs[0], cfg.prior_plane_height)
         g = self.gaf(pair.inputs, pair.K_inputs)
         background = torch.tensor(cfg.render_background, dtype=pair.targets.dtype, device=pair.targets.device)
         rendered, _ = render_targets(g, pair, background=background, backend=cfg.render_backend)
@@ -310,9 +307,7 @@ class GafPolicy(PreTrainedPolicy):
         assert self.refiner is not None
         inp = self._refiner_inputs(batch)
         if inp.images.dim() != 5:
-            raise GafDataError(
-                f"stage refiner takes observations at t only, got images {tuple(inp.images.shape)}"
-            )
+            raise GafDataError(f"stage refiner takes observations at t only, got images {tuple(inp.images.shape)}")
         if self.config.guidance_gaf_render and self.gaf is not None:
             with torch.no_grad():
                 inp.gaf_renders = self._gaf_renders(batch, inp)
@@ -445,9 +440,5 @@ def _take(g: Any, idx: Tensor) -> Any:
     """The Gaussians of batch elements ``idx``."""
     return dataclasses.replace(
         g,
-        **{
-            f.name: getattr(g, f.name)[idx]
-            for f in dataclasses.fields(g)
-            if isinstance(getattr(g, f.name), Tensor)
-        },
+        **{f.name: getattr(g, f.name)[idx] for f in dataclasses.fields(g) if isinstance(getattr(g, f.name), Tensor)},
     )

@@ -32,9 +32,7 @@ def make_gaf_pre_post_processors(
         for k, v in {**config.input_features, **config.output_features}.items()
         if not k.startswith(PASS_THROUGH_PREFIXES)
     }
-    normalize = NormalizerProcessorStep(
-        features=features, norm_map=config.normalization_mapping, stats=dataset_stats
-    )
+    normalize = NormalizerProcessorStep(features=features, norm_map=config.normalization_mapping, stats=dataset_stats)
     return make_policy_processor_pipelines(
         input_steps=[s.rename_observations, s.add_batch_dim, s.to_device, normalize],
         output_steps=[s.unnormalize, s.to_cpu],
