@@ -295,9 +295,9 @@ def overfit(
     gen = torch.Generator().manual_seed(seed)
     history: list[dict[str, Any]] = []
     t0 = time.perf_counter()
+    per_step = min(views_per_step, len(batch.target_names))
     log(f"overfit: {preset} model (start depth {float(model.heads.prior_depth):.2f} m, plane z={plane_height}), "
-        f"inputs {batch.input_names}, "
-        f"targets {batch.target_names}, {steps} steps, {views_per_step} views/step")  # fmt: skip
+        f"inputs {batch.input_names}, targets {batch.target_names}, {steps} steps, {per_step} views/step")  # fmt: skip
     log(f"{'step':>5} {'time_s':>7} {'loss':>9} {'psnr_now':>9} {'psnr_future':>11} {'inputs_now':>10}")
     m0, _ = evaluate(model, batch)  # the untrained model, for the curve's start
     history.append({"step": 0, "time_s": 0.0, **m0})
