@@ -29,7 +29,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from gafmodel.config import GafModelConfig
-from gafmodel.geometry import matrix_to_quat, quat_multiply
+from gafmodel.geometry import invert_transform, matrix_to_quat, quat_multiply
 
 
 class ResidualConvUnit(nn.Module):
@@ -198,16 +198,16 @@ MAX_PRIOR_VIEWS = 8
 
 
 def plane_depth(rays: Tensor, planes: Tensor, far: float) -> Tensor:
-    """Distance (m) along unit ``rays (V, 3, H, W)`` to ``planes (V, 4)`` (``n . X = d``, own frames).
+    """Distance (m) along unit ``rays (..., V, 3, H, W)`` to ``planes (V, 4)`` (``n . X = d``, own frames).
 
     Rays that miss their plane (parallel, or the plane behind the camera) and views without a plane
-    (all-zero row) get ``far``; hits are capped at ``far`` too. Returns ``(V, 1, H, W)``.
+    (all-zero row) get ``far``; hits are capped at ``far`` too. Returns ``(..., V, 1, H, W)``.
     """
     n, d = planes[:, :3, None, None], planes[:, 3, None, None]
-    cos = (rays * n).sum(1)  # (V, H, W)
+    cos = (rays * n).sum(-3)  # (..., V, H, W)
     t = d / torch.where(cos.abs() > 1e-6, cos, torch.ones_like(cos))
     ok = (cos.abs() > 1e-6) & (t > 0) & (planes[:, :3].abs().sum(1) > 0)[:, None, None]
-    return torch.where(ok, t.clamp(max=far), torch.full_like(t, far))[:, None]
+    return torch.where(ok, t.clamp(max=far), torch.full_like(t, far)).unsqueeze(-3)
 
 
 class GaussianHeads(nn.Module):
@@ -306,7 +306,7 @@ class GaussianHeads(nn.Module):
             planes = self.plane_prior[:V].to(v.dtype)
             if bool(planes.any()):
                 d0 = float(self.prior_depth)
-                t = torch.stack([plane_depth(rays[b], planes, 3.0 * d0) for b in range(B)])  # (B, V, 1, H, W)
+                t = plane_depth(rays, planes, 3.0 * d0)  # (B, V, 1, H, W)
                 along = along * (torch.log1p(t) / math.log1p(d0))
             v = v + along
         means = centres_from_raw(v, dim=2)
@@ -381,9 +381,8 @@ class GaussianHeads(nn.Module):
             raise ValueError(f"T_cam_from_world must be (V, 4, 4) with V <= {MAX_PRIOR_VIEWS}, got {tuple(T.shape)}")
         n_w = torch.tensor(normal, dtype=torch.float64)
         n_w = n_w / n_w.norm()
-        R_cw, t_cw = T[:, :3, :3], T[:, :3, 3]
-        centres = -(R_cw.transpose(1, 2) @ t_cw[..., None])[..., 0]  # camera centres in the world
-        n_c = R_cw @ n_w  # (V, 3)
+        centres = invert_transform(T)[:, :3, 3]  # camera centres in the world
+        n_c = T[:, :3, :3] @ n_w  # (V, 3)
         d_c = height - centres @ n_w  # (V,)
         self.plane_prior.zero_()
         self.plane_prior[: T.shape[0]] = torch.cat([n_c, d_c[:, None]], 1).to(self.plane_prior)

@@ -30,7 +30,7 @@ from gafmodel.geometry import (
     rotate_vectors,
     transform_points,
 )
-from gafmodel.heads import GaussianHeads
+from gafmodel.heads import MAX_PRIOR_VIEWS, GaussianHeads
 
 # Real spherical-harmonics basis constants, degrees 1..3 (degree 0 is the DC logit itself).
 _SH_C1 = 0.4886025119029199
@@ -259,7 +259,7 @@ class GaussianActionField(nn.Module):
             h.set_view_pose_prior(rig.float())
             out["rig_baseline_m"] = float(rig[:3, 3].norm())
         if plane_height is not None:
-            h.set_plane_prior(T[: min(T.shape[0], 8)], height=float(plane_height))
+            h.set_plane_prior(T[:MAX_PRIOR_VIEWS], height=float(plane_height))
             out["plane_height"] = float(plane_height)
         h.priors_set.fill_(1.0)
         return out

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from collections.abc import Sequence
@@ -30,7 +29,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from overfit_world_model import make_model, train_step
+from overfit_world_model import add_start_arguments, make_model, make_optimizer, train_step
 
 from gafmodel.config import GafModelConfig
 from gafmodel.evaluation import as_float, evaluate_pairs, save_picture
@@ -93,13 +92,7 @@ def train(
     input cameras to the targets (metrics are still computed on the other cameras only).
     """
     loss_fn = GafLoss(lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None)
-    opt = torch.optim.Adam(model.param_groups(lr, backbone_lr_scale), lr=lr)
-    warm = max(1, steps // 20)
-
-    def schedule(s: int) -> float:
-        return min(1.0, (s + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(s / steps, 1.0)))
-
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, schedule)
+    opt, sched = make_optimizer(model, lr, backbone_lr_scale, steps)
     gen = torch.Generator().manual_seed(seed)
     t0 = time.perf_counter()
     curve = []
@@ -128,10 +121,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--lr", type=float, default=1e-3, help="heads' learning rate")
     ap.add_argument("--batch-size", type=int, default=1)
-    ap.add_argument("--views-per-step", type=int, default=99, help="targets rendered per step (default all)")
-    ap.add_argument("--backbone-lr-scale", type=float, default=1.0, help="backbone lr relative to the heads")
-    ap.add_argument("--plane-height", type=float, default=0.0, help="table plane z (m, world) of the start")
-    ap.add_argument("--no-plane", action="store_true", help="start from a constant depth, not the table plane")
+    add_start_arguments(ap)
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     ap.add_argument("--lpips-weight", type=float, default=0.05)
     ap.add_argument("--preset", default="tiny", choices=["tiny", "base", "large"])

@@ -245,6 +245,30 @@ def make_model(
     return model
 
 
+def make_optimizer(
+    model: GaussianActionField, lr: float, backbone_lr_scale: float, steps: int
+) -> tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.LambdaLR]:
+    """Adam at ``lr`` (the backbone at ``lr * backbone_lr_scale``), a 5% linear warm-up, then cosine decay
+    to 0 over ``steps``."""
+    optimizer = torch.optim.Adam(model.param_groups(lr, backbone_lr_scale), lr=lr)
+    warm = max(1, steps // 20)
+
+    def schedule(s: int) -> float:
+        return min(1.0, (s + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(s / steps, 1.0)))
+
+    return optimizer, torch.optim.lr_scheduler.LambdaLR(optimizer, schedule)
+
+
+def add_start_arguments(ap: argparse.ArgumentParser) -> None:
+    """The options shared with ``eval_world_model.py``: targets per step, backbone rate, the start."""
+    ap.add_argument(
+        "--views-per-step", type=int, default=99, help="random targets rendered per time step (default all)"
+    )
+    ap.add_argument("--backbone-lr-scale", type=float, default=1.0, help="backbone lr relative to the heads")
+    ap.add_argument("--plane-height", type=float, default=0.0, help="table plane z (m, world) of the start")
+    ap.add_argument("--no-plane", action="store_true", help="start from a constant depth, not the table plane")
+
+
 def overfit(
     sample: dict[str, torch.Tensor],
     camera_names: Sequence[str],
@@ -287,11 +311,7 @@ def overfit(
         init_scale=init_scale,
     )
     loss_fn = GafLoss(lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None)
-    optimizer = torch.optim.Adam(model.param_groups(lr, backbone_lr_scale), lr=lr)
-    warm = max(1, steps // 20)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda s: min(1.0, (s + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(s / steps, 1.0)))
-    )
+    optimizer, sched = make_optimizer(model, lr, backbone_lr_scale, steps)
     gen = torch.Generator().manual_seed(seed)
     history: list[dict[str, Any]] = []
     t0 = time.perf_counter()
@@ -344,17 +364,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--preset", default="tiny", choices=["tiny", "base", "large"])
-    ap.add_argument(
-        "--views-per-step", type=int, default=99, help="random targets rendered per time step (default all)"
-    )
+    add_start_arguments(ap)
     ap.add_argument("--no-input-targets", action="store_true", help="do not supervise the input cameras")
     ap.add_argument("--eval-every", type=int, default=50)
     ap.add_argument("--time-budget", type=float, default=None, help="stop after this many seconds")
     ap.add_argument("--lpips-weight", type=float, default=0.0)
     ap.add_argument("--coarse-fraction", type=float, default=0.0, help="share of steps rendered at half res")
-    ap.add_argument("--backbone-lr-scale", type=float, default=1.0, help="backbone lr relative to the heads")
-    ap.add_argument("--plane-height", type=float, default=0.0, help="table plane z (m, world) of the start")
-    ap.add_argument("--no-plane", action="store_true", help="start from a constant depth, not the table plane")
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="overfit_out", help="folder for overfit.png and overfit_curve.json")

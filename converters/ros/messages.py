@@ -179,7 +179,7 @@ def decode_image(msg: Any, kind: str, what: str = "image") -> np.ndarray:
     import cv2
 
     if kind == "compressed_image":
-        data = _bytes(_get(msg, "data", default=b""))
+        data = compressed_data(msg)
         fmt = str(_get(msg, "format", default="")).lower()
         if "compresseddepth" in fmt:
             raise FrameError(f"{what}: a compressedDepth stream is depth, not colour (map it as depth)")
@@ -245,7 +245,7 @@ def decode_depth(msg: Any, kind: str, what: str = "depth") -> np.ndarray:
     import cv2
 
     if kind == "compressed_image":
-        data = _bytes(_get(msg, "data", default=b""))
+        data = compressed_data(msg)
         fmt = str(_get(msg, "format", default="")).lower()
         header = None
         if "compresseddepth" in fmt:
