@@ -45,6 +45,12 @@ class GafModelConfig:
 
     Gaussian adapter:
         scale_factor, scale_max: ``scale = min(scale_factor * softplus(raw), scale_max)`` (m, std dev).
+        scale_max_px: keep every scale under this many pixels of the Gaussian's source view
+            (``cap = scale_max_px * z / f_x``, applied smoothly as ``cap * tanh(scale / cap)``); 0 turns it
+            off. Not in the paper: from scratch, without a cap, the Gaussians of a half-learnt geometry
+            grow into blurry semi-transparent blobs (28 mm median, 3 px, after 150 steps on one pair)
+            that hide the error instead of fixing it; on one pair a 1 px cap added 0.4 dB at 200 steps
+            (22.0 against 21.6 dB). Off in ``large`` (the paper's, with MASt3R's geometry).
         init_scale: the scale (m) the parameter head outputs at initialisation (sets a bias).
         init_opacity: the opacity the parameter head outputs at initialisation (sets a bias).
         init_depth: distance (m) along +z of camera 1 at which the centre head starts (sets a bias).
@@ -86,6 +92,7 @@ class GafModelConfig:
     sh_degree: int = 0
     scale_factor: float = 0.001
     scale_max: float = 0.3
+    scale_max_px: float = 1.0
     init_scale: float = 0.004
     init_opacity: float = 0.9
     init_depth: float = 1.0
@@ -119,6 +126,8 @@ class GafModelConfig:
             raise ValueError(f"sh_degree must be in 0..3, got {self.sh_degree}")
         if not 0 < self.init_opacity < 1:
             raise ValueError("init_opacity must be in (0, 1)")
+        if self.scale_max_px < 0:
+            raise ValueError(f"scale_max_px must be >= 0 (0: no cap), got {self.scale_max_px}")
         if not 0 < self.init_scale < self.scale_max:
             raise ValueError("init_scale must be in (0, scale_max)")
         self.dpt_layer_dims = tuple(self.dpt_layer_dims)  # type: ignore[assignment]
@@ -190,6 +199,6 @@ PRESETS: dict[str, dict[str, Any]] = {
     "large": dict(
         enc_depth=24, enc_dim=1024, enc_heads=16, dec_depth=12, dec_dim=768, dec_heads=12,
         dpt_feature_dim=256, dpt_layer_dims=(96, 192, 384, 768), dpt_last_dim=128, separate_view_heads=True,
-        center_ray_skip=False, view_pose_head=False,
+        center_ray_skip=False, view_pose_head=False, scale_max_px=0.0,
     ),
 }  # fmt: skip

@@ -15,7 +15,8 @@ Outputs per pixel (all in the first input camera's frame, OpenCV axes):
 - parameter head: ``1 + 7 + 3 (sh + 1)^2`` channels in the order opacity (1), scale (3), quaternion (4,
   **x, y, z, w**, our API's order), colour (3 per SH coefficient); it adds a 7x7 conv of the input RGB
   after its last upsampling. Adapter: ``opacity = sigmoid``, ``scale = min(0.001 softplus, 0.3)``,
-  normalised quaternion, colour = sigmoid of (logit of the source pixel's colour when
+  normalised quaternion (with ``config.scale_max_px`` the scales are then kept under that many pixels
+  of the source view, :func:`pixel_capped_scales`), colour = sigmoid of (logit of the source pixel's colour when
   ``color_from_pixel``) + the DC coefficient.
 """
 
@@ -193,6 +194,19 @@ class HeadOutputs:
     sh: Tensor | None
 
 
+def pixel_capped_scales(scales: Tensor, depth: Tensor, K: Tensor, max_px: float) -> Tensor:
+    """``cap * tanh(scales / cap)`` with ``cap = max_px * depth / f_x``: Gaussian std devs (m) kept under
+    ``max_px`` pixels of their source view (smoothly, the gradient never vanishes below the cap).
+
+    ``scales (B, V, 3, H, W)`` m, ``depth (B, V, 1, H, W)`` the centres' z (m) in the frame the centre
+    head predicts them in (each view's own camera with ``view_pose_head``, else camera 1's, which is
+    then an approximation for views 2..V), ``K (B, V, 3, 3)``.
+    """
+    f = K[:, :, 0, 0].to(scales.dtype)[:, :, None, None, None]
+    cap = max_px * depth.clamp_min(0.01) / f
+    return cap * torch.tanh(scales / cap)
+
+
 #: Input views that can carry a plane prior (:meth:`GaussianHeads.set_plane_prior`).
 MAX_PRIOR_VIEWS = 8
 
@@ -318,6 +332,8 @@ class GaussianHeads(nn.Module):
 
         opacities = torch.sigmoid(raw[:, :, 0])
         scales = (c.scale_factor * F.softplus(raw[:, :, 1:4])).clamp(max=c.scale_max)
+        if c.scale_max_px > 0:
+            scales = pixel_capped_scales(scales, means[:, :, 2:3], K, c.scale_max_px)
         quats = F.normalize(raw[:, :, 4:8], dim=2, eps=1e-8)
         if self.view_pose is not None and V > 1:
             means, delta, quats = self._apply_view_poses(hooks[-1], means, delta, quats)

@@ -3,7 +3,10 @@ far-centre regulariser.
 
 ``L = sum_{t, t+dt} [MSE + lambda * LPIPS(vgg)] + far``, ``lambda = 0.05`` (the paper's release), with
 ``far = log(sum of mu^2 over the coordinates where |mu| > 8 m) / 10`` (0 when no coordinate is that
-far). LPIPS needs torchvision's ImageNet VGG16 weights in the local torch cache
+far). With ``pyramid=(1, 2, 4, 8)`` (not in the paper; off by default) the MSE term is summed over the
+images and their 2x2, 4x4 and 8x8 box-filtered copies: the coarse levels still see a misplaced
+Gaussian a few pixels from where it belongs, which widens the basin of the geometry when training
+from scratch. LPIPS needs torchvision's ImageNet VGG16 weights in the local torch cache
 (``$TORCH_HOME/hub/checkpoints/vgg16-397923af.pth``, usually ``~/.cache/torch/...``); nothing is ever
 downloaded. Without them :func:`load_lpips` warns once and the loss is MSE only.
 """
@@ -14,6 +17,7 @@ import warnings
 from pathlib import Path
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 VGG16_FILE = "vgg16-397923af.pth"
@@ -84,10 +88,28 @@ def far_centre_regulariser(means: Tensor, threshold: float = 8.0) -> Tensor:
     return torch.log((means * far).pow(2).sum()) / 10.0
 
 
+def pyramid_mse(a: Tensor, b: Tensor, sizes: tuple[int, ...] = (1,)) -> Tensor:
+    """Sum over ``sizes`` of the MSE between ``a`` and ``b`` ``(..., 3, H, W)`` box-filtered to ``s x s``."""
+    H, W = a.shape[-2:]
+    bad = [s for s in sizes if H % s or W % s]
+    if bad:
+        raise ValueError(f"pyramid sizes {bad} do not divide the image size {H}x{W}")
+    total = a.new_zeros(())
+    for s in sizes:
+        if s == 1:
+            total = total + (a - b).pow(2).mean()
+        else:
+            pa = F.avg_pool2d(a.reshape(-1, *a.shape[-3:]), s)
+            pb = F.avg_pool2d(b.reshape(-1, *b.shape[-3:]), s)
+            total = total + (pa - pb).pow(2).mean()
+    return total
+
+
 class GafLoss(nn.Module):
     """``forward(rendered (B, 2, M, 3, H, W), targets (B, 2, M, 3, H, W), means (B, N, 3)) -> dict``.
 
-    Time axis: t, t + dt. Returns ``loss`` (to backpropagate) and its parts ``mse_now``,
+    Time axis: t, t + dt. Returns ``loss`` (to backpropagate) and its parts ``mse_now`` (with a
+    ``pyramid``: the sum over its levels),
     ``mse_future``, ``lpips_now``, ``lpips_future`` (absent without LPIPS) and ``far``, detached.
 
     Args:
@@ -95,6 +117,8 @@ class GafLoss(nn.Module):
         lpips: an LPIPS module, ``"auto"`` (:func:`load_lpips`, None when absent) or None.
         far_threshold: |coordinate| (m) beyond which a centre is penalised.
         future_weight: weight of the t + dt terms (paper 1).
+        pyramid: box-filter sizes (px) at which the MSE is taken and summed; ``(1,)`` is the plain MSE
+            (paper). Every size must divide the image size.
     """
 
     def __init__(
@@ -103,6 +127,7 @@ class GafLoss(nn.Module):
         lpips: nn.Module | str | None = "auto",
         far_threshold: float = 8.0,
         future_weight: float = 1.0,
+        pyramid: tuple[int, ...] = (1,),
     ) -> None:
         super().__init__()
         self.lpips_weight = lpips_weight
@@ -113,6 +138,9 @@ class GafLoss(nn.Module):
         self.lpips = lpips
         self.far_threshold = far_threshold
         self.future_weight = future_weight
+        self.pyramid = tuple(int(s) for s in pyramid)
+        if not self.pyramid or any(s < 1 for s in self.pyramid):
+            raise ValueError(f"pyramid must list box sizes >= 1, got {pyramid}")
 
     @property
     def uses_lpips(self) -> bool:
@@ -126,7 +154,7 @@ class GafLoss(nn.Module):
         total = rendered.new_zeros(())
         for i, when in enumerate(("now", "future")):
             w = 1.0 if i == 0 else self.future_weight
-            mse = (rendered[:, i] - targets[:, i]).pow(2).mean()
+            mse = pyramid_mse(rendered[:, i], targets[:, i], self.pyramid)
             total = total + w * mse
             out[f"mse_{when}"] = mse.detach()
             if self.uses_lpips:

@@ -82,16 +82,17 @@ def train(
     seed: int,
     log_every: int = 50,
     coarse_fraction: float = 0.0,
-    supervise_inputs: bool = True,
+    supervise_inputs: bool = False,
     backbone_lr_scale: float = 1.0,
+    pyramid: Sequence[int] = (1,),
 ) -> list[dict[str, float]]:
-    """Adam (backbone at ``backbone_lr_scale`` x lr) with a 5% warm-up and cosine decay, random pairs per
-    step.
+    """Adam (backbone at ``backbone_lr_scale`` x lr; schedule of ``overfit_world_model.make_optimizer``),
+    random pairs per step, MSE summed over the ``pyramid`` box sizes.
 
     The first ``coarse_fraction`` of the steps render at half resolution; ``supervise_inputs`` adds the
     input cameras to the targets (metrics are still computed on the other cameras only).
     """
-    loss_fn = GafLoss(lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None)
+    loss_fn = GafLoss(lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None, pyramid=tuple(pyramid))
     opt, sched = make_optimizer(model, lr, backbone_lr_scale, steps)
     gen = torch.Generator().manual_seed(seed)
     t0 = time.perf_counter()
@@ -161,10 +162,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         # Starting geometry from the TRAINING split's extrinsics (see make_model).
         first = split_pair(as_float(train_samples[0]), names)
         plane = None if args.no_plane else args.plane_height
-        model = make_model(args.preset, args.seed, first.T_cam_from_world_inputs[0], plane, init_scale=0.005)
+        cap = {} if args.scale_max_px is None else {"scale_max_px": args.scale_max_px}
+        model = make_model(args.preset, args.seed, first.T_cam_from_world_inputs[0], plane, init_scale=0.005, **cap)
         curve = train(
             model, train_samples, names, args.steps, args.lr, args.batch_size, args.views_per_step,
             args.lpips_weight, args.time_budget, args.seed, backbone_lr_scale=args.backbone_lr_scale,
+            pyramid=args.pyramid,
         )  # fmt: skip
         torch.save({"config": model.config.to_dict(), "state_dict": model.state_dict()}, out / "model.pt")
     lpips_net = load_lpips()

@@ -1,22 +1,24 @@
 """Overfit a GAF world model on ONE frame pair and show that it can: the curve, and a picture.
 
-    .venv/bin/python scripts/overfit_world_model.py --dataset DATASET [--pair 10] [--steps 400]
+    .venv/bin/python scripts/overfit_world_model.py --dataset DATASET [--pair 10] [--steps 500]
     .venv/bin/python scripts/overfit_world_model.py --synthetic
 
-Inputs: the static cameras ``front_left``, ``front_right`` at t. Targets: every camera at t (current
-Gaussians) and t + dt (future Gaussians), placed with the dataset's true extrinsics; the input cameras
-are supervised too (``--no-input-targets`` turns that off) but the reported ``psnr_now`` /
-``psnr_future`` average only the other cameras (``wrist``, ``novel_*``). Each step renders
-``--views-per-step`` random targets per time step (default all: on CPU the network, not the renderer,
-is the cost of a step), at half resolution for the first ``--coarse-fraction`` of the steps;
-evaluations render all of them at full resolution.
+Inputs: the static cameras ``front_left``, ``front_right`` at t. Targets: every other camera
+(``wrist``, ``novel_*``) at t (current Gaussians) and t + dt (future Gaussians), placed with the
+dataset's true extrinsics, as in the paper; ``--input-targets`` supervises the input cameras too (on
+one pair that costs 1.2 dB on the novel views: 24.9 against 26.1 dB at 400 steps). ``psnr_now`` /
+``psnr_future`` always average the non-input cameras. Each step renders ``--views-per-step`` random
+targets per time step (default all), at half resolution for the first ``--coarse-fraction`` of the
+steps; evaluations render all of them at full resolution. The loss is the MSE summed over the images
+and their 2, 4 and 8 px box-filtered copies (``--pyramid``).
 
 Training from scratch (no MASt3R weights here): the model starts at the input rig's geometry, read from
 the pair's extrinsics (:meth:`GaussianActionField.set_scene_priors`): the workspace depth, the rig's
 relative pose and the table plane ``z = --plane-height`` (0 in our PyBullet scenes; ``--no-plane``
 turns it off); the network still predicts depth and pose itself.
 
-Prints ``step, loss, PSNR now, PSNR future, inputs PSNR`` and writes ``--out/overfit.png`` (rows: target
+Prints ``step, loss, PSNR now, PSNR future, inputs PSNR`` (inputs: only with ``--input-targets``) and
+writes ``--out/overfit.png`` (rows: target
 now, rendered now, target future, rendered future; one column per target camera) and
 ``--out/overfit_curve.json``. ``--synthetic`` uses a made-up Gaussian scene rendered by our own renderer
 (no dataset needed).
@@ -26,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -245,16 +246,26 @@ def make_model(
     return model
 
 
+#: Share of the steps at the end over which the learning rate decays linearly to 0.
+DECAY_FRACTION = 0.25
+
+
 def make_optimizer(
     model: GaussianActionField, lr: float, backbone_lr_scale: float, steps: int
 ) -> tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.LambdaLR]:
-    """Adam at ``lr`` (the backbone at ``lr * backbone_lr_scale``), a 5% linear warm-up, then cosine decay
-    to 0 over ``steps``."""
+    """Adam at ``lr`` (the backbone at ``lr * backbone_lr_scale``): a 5% linear warm-up, constant, then a
+    linear decay to 0 over the last :data:`DECAY_FRACTION` of ``steps``.
+
+    (On one pair: 24.9 dB novel-view PSNR after 400 steps, against 24.7 after 500 with a cosine decay;
+    a higher rate than 1e-3 is unstable from scratch.)
+    """
     optimizer = torch.optim.Adam(model.param_groups(lr, backbone_lr_scale), lr=lr)
     warm = max(1, steps // 20)
+    decay_start = (1.0 - DECAY_FRACTION) * steps
 
     def schedule(s: int) -> float:
-        return min(1.0, (s + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(s / steps, 1.0)))
+        tail = 1.0 if s < decay_start else max(0.0, (steps - s) / (steps - decay_start))
+        return min(1.0, (s + 1) / warm) * tail
 
     return optimizer, torch.optim.lr_scheduler.LambdaLR(optimizer, schedule)
 
@@ -267,12 +278,31 @@ def add_start_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--backbone-lr-scale", type=float, default=1.0, help="backbone lr relative to the heads")
     ap.add_argument("--plane-height", type=float, default=0.0, help="table plane z (m, world) of the start")
     ap.add_argument("--no-plane", action="store_true", help="start from a constant depth, not the table plane")
+    ap.add_argument(
+        "--scale-max-px", type=float, default=None,
+        help="cap of the Gaussian scales in source-view pixels (default: the preset's, tiny 1; 0 = none)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--pyramid", type=parse_sizes, default=(1, 2, 4, 8),
+        help="box sizes (px) at which the MSE is summed, comma-separated (default 1,2,4,8; 1 = plain MSE)",
+    )  # fmt: skip
+
+
+def parse_sizes(text: str) -> tuple[int, ...]:
+    """``"1,2,4,8"`` -> ``(1, 2, 4, 8)`` (for ``--pyramid``)."""
+    try:
+        sizes = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers such as 1,2,4,8, got {text!r}") from None
+    if not sizes or min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"box sizes must be >= 1, got {text!r}")
+    return sizes
 
 
 def overfit(
     sample: dict[str, torch.Tensor],
     camera_names: Sequence[str],
-    steps: int = 400,
+    steps: int = 500,
     lr: float = 1e-3,
     preset: str = "tiny",
     views_per_step: int = 99,
@@ -282,20 +312,22 @@ def overfit(
     input_cameras: Sequence[str] = DEFAULT_INPUT_CAMERAS,
     lpips_weight: float = 0.0,
     coarse_fraction: float = 0.0,
-    supervise_inputs: bool = True,
+    supervise_inputs: bool = False,
     backbone_lr_scale: float = 1.0,
     scene_priors: bool = True,
     plane_height: float | None = 0.0,
     init_scale: float | None = 0.005,
+    pyramid: Sequence[int] = (1, 2, 4, 8),
+    scale_max_px: float | None = None,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Overfit one pair; returns ``{"history": [...], "final": metrics, "rendered", "batch", "model"}``.
 
     Adam at ``lr`` (the backbone at ``lr * backbone_lr_scale``; the paper's 0.1 is for a pretrained
-    backbone, from scratch 1 learns faster) with a 5% warm-up
-    and cosine decay over ``steps``; the first ``coarse_fraction`` of
-    the steps render at half resolution (4x cheaper), the rest at full resolution. Stops early when
-    ``time_budget`` seconds have passed (then evaluates once more). ``lpips_weight`` 0 by default: on
+    backbone, from scratch 1 learns faster), schedule of :func:`make_optimizer`; the loss is the MSE
+    summed over the ``pyramid`` box sizes (:func:`gafmodel.losses.pyramid_mse`); the first
+    ``coarse_fraction`` of the steps render at half resolution (4x cheaper), the rest at full resolution.
+    Stops early when ``time_budget`` seconds have passed (then evaluates once more). ``lpips_weight`` 0 by default: on
     one pair MSE is the target. ``supervise_inputs`` adds the input cameras (at t and t + dt) to the
     targets; the reported ``psnr_now``/``psnr_future`` are over the other (novel) cameras only.
     ``scene_priors`` / ``plane_height``: the starting geometry (see :func:`make_model`).
@@ -309,8 +341,9 @@ def overfit(
         batch.T_cam_from_world_inputs[0] if scene_priors else None,
         plane_height,
         init_scale=init_scale,
+        **({} if scale_max_px is None else {"scale_max_px": scale_max_px}),
     )
-    loss_fn = GafLoss(lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None)
+    loss_fn = GafLoss(lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None, pyramid=tuple(pyramid))
     optimizer, sched = make_optimizer(model, lr, backbone_lr_scale, steps)
     gen = torch.Generator().manual_seed(seed)
     history: list[dict[str, Any]] = []
@@ -361,11 +394,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     src.add_argument("--dataset", help="a gaf frame-pair dataset (e.g. from `gafdata sim` + `gafdata convert`)")
     src.add_argument("--synthetic", action="store_true", help="a made-up Gaussian scene instead of a dataset")
     ap.add_argument("--pair", type=int, default=10, help="pair index in the dataset (default 10)")
-    ap.add_argument("--steps", type=int, default=400)
+    ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--preset", default="tiny", choices=["tiny", "base", "large"])
     add_start_arguments(ap)
-    ap.add_argument("--no-input-targets", action="store_true", help="do not supervise the input cameras")
+    ap.add_argument("--input-targets", action="store_true", help="supervise the input cameras too")
     ap.add_argument("--eval-every", type=int, default=50)
     ap.add_argument("--time-budget", type=float, default=None, help="stop after this many seconds")
     ap.add_argument("--lpips-weight", type=float, default=0.0)
@@ -384,8 +417,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         sample, names, steps=args.steps, lr=args.lr, preset=args.preset, views_per_step=args.views_per_step,
         eval_every=args.eval_every, seed=args.seed, time_budget=args.time_budget,
         lpips_weight=args.lpips_weight, coarse_fraction=args.coarse_fraction,
-        supervise_inputs=not args.no_input_targets, backbone_lr_scale=args.backbone_lr_scale,
-        plane_height=None if args.no_plane else args.plane_height,
+        supervise_inputs=args.input_targets, backbone_lr_scale=args.backbone_lr_scale,
+        plane_height=None if args.no_plane else args.plane_height, pyramid=args.pyramid,
+        scale_max_px=args.scale_max_px,
     )  # fmt: skip
     out = Path(args.out)
     png = save_picture(out / "overfit.png", res["batch"], res["rendered"])

@@ -49,6 +49,9 @@ def test_config_registered_and_validated():
     assert cfg_r.observation_delta_indices is None and cfg_r.action_delta_indices == [0, 1, 2, 3]
     with pytest.raises(ValueError, match=r"policy\.stage"):
         _config(stage="both")
+    with pytest.raises(ValueError, match=r"policy\.loss_pyramid"):
+        _config(loss_pyramid=[1, 0])
+    assert _config(loss_pyramid=[1, 2, 4, 8]).loss_pyramid == [1, 2, 4, 8]
     with pytest.raises(ValueError, match="n_action_steps"):
         _config(n_action_steps=9, dt_frames=8)
     policy = GafPolicy(_config(stage="world_model"))

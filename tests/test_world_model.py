@@ -10,8 +10,8 @@ import torch
 from gafmodel import geometry as geo
 from gafmodel.backbone import Backbone, RoPE2D
 from gafmodel.config import GafModelConfig
-from gafmodel.heads import centres_from_raw, pixel_rays
-from gafmodel.losses import GafLoss, far_centre_regulariser
+from gafmodel.heads import centres_from_raw, pixel_capped_scales, pixel_rays
+from gafmodel.losses import GafLoss, far_centre_regulariser, pyramid_mse
 from gafmodel.world_model import GaussianActionField, Gaussians, split_pair
 
 H = W = 32
@@ -329,3 +329,53 @@ def test_image_skip_heads_config() -> None:
     assert GafModelConfig.from_dict(cfg.to_dict()).image_skip_heads == ("centres", "params")
     with pytest.raises(ValueError, match="unknown heads"):
         small_config(image_skip_heads=("depth",))
+
+
+def test_pyramid_mse_sums_box_filtered_levels() -> None:
+    gen = torch.Generator().manual_seed(1)
+    a = torch.rand(2, 2, 3, 3, 8, 8, generator=gen)
+    b = torch.rand(2, 2, 3, 3, 8, 8, generator=gen)
+    assert pyramid_mse(a, b, (1,)).item() == pytest.approx((a - b).pow(2).mean().item())
+
+    # level s: the MSE of the s x s block means, computed here by reshaping instead of pooling
+    def blocks(x: torch.Tensor, s: int) -> torch.Tensor:
+        return x.reshape(*x.shape[:-2], 8 // s, s, 8 // s, s).mean((-3, -1))
+
+    want = sum((blocks(a, s) - blocks(b, s)).pow(2).mean() for s in (1, 2, 4))
+    assert pyramid_mse(a, b, (1, 2, 4)).item() == pytest.approx(float(want), rel=1e-5)
+    # a 1 px shift of a sharp edge costs less at the coarse levels: the pyramid still sees it
+    edge = torch.zeros(1, 3, 8, 8)
+    edge[..., 4:] = 1.0
+    shifted = torch.roll(edge, 1, dims=-1)
+    assert 0 < pyramid_mse(edge, shifted, (4,)) < pyramid_mse(edge, shifted, (1,))
+    loss = GafLoss(lpips=None, pyramid=(1, 2))
+    out = loss(a, b, torch.zeros(1, 4, 3))
+    assert out["loss"].item() == pytest.approx(
+        float(pyramid_mse(a[:, 0], b[:, 0], (1, 2)) + pyramid_mse(a[:, 1], b[:, 1], (1, 2)))
+    )
+    with pytest.raises(ValueError, match="do not divide"):
+        pyramid_mse(a, b, (3,))
+    with pytest.raises(ValueError, match="box sizes"):
+        GafLoss(lpips=None, pyramid=(0,))
+
+
+def test_scales_stay_under_the_pixel_cap() -> None:
+    torch.manual_seed(0)
+    K = torch.tensor([[40.0, 0, 15.5], [0, 40.0, 15.5], [0, 0, 1]]).expand(1, 2, 3, 3)
+    images = torch.rand(1, 2, 3, 32, 32)
+    capped = GaussianActionField(small_config(scale_max_px=1.0, init_scale=0.2, scale_max=0.29))
+    free = GaussianActionField(small_config(scale_max_px=0.0, init_scale=0.2, scale_max=0.29))
+    free.load_state_dict(capped.state_dict())
+    with torch.no_grad():
+        g, g_free = capped(images, K), free(images, K)
+    HW = 32 * 32
+    z = g.means[0, :HW, 2]  # view 1 is the frame of the means: z is its own depth
+    cap = z / 40.0
+    assert (g.scales[0, :HW] <= cap[:, None] * (1 + 1e-5)).all()
+    assert (g_free.scales[0, :HW] > cap[:, None]).any()  # 0.2 m is several pixels at these depths
+    # well under the cap the tanh leaves a scale as it is
+    small = torch.full((1, 1, 3, 2, 2), 1e-4)
+    out = pixel_capped_scales(small, torch.ones(1, 1, 1, 2, 2), K[:, :1], 1.0)
+    torch.testing.assert_close(out, small, rtol=1e-4, atol=0)
+    with pytest.raises(ValueError, match="scale_max_px"):
+        small_config(scale_max_px=-1.0)

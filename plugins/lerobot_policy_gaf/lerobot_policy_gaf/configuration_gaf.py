@@ -71,6 +71,8 @@ class GafConfig(PreTrainedConfig):
         prior_plane_height: world z (m) of the table plane used as the starting surface (our PyBullet
             scenes: 0.0); None starts from a constant depth instead.
         lpips_weight: LPIPS (VGG) weight of the world-model loss (paper 0.05; skipped if weights absent).
+        loss_pyramid: box sizes (px) at which the world-model MSE is summed (``[1]``: the paper's plain
+            MSE; ``[1, 2, 4, 8]`` widens the basin of the geometry from scratch, see ``gafmodel.losses``).
         render_backend: renderer backend for GAF (``auto``: gsplat on CUDA, torch otherwise).
         render_background: RGB in [0, 1] composited behind the Gaussians (the simulator's is white).
         optimizer_lr: None = the stage's default (2e-5 world model, 1e-4 refiner).
@@ -102,6 +104,7 @@ class GafConfig(PreTrainedConfig):
     scene_priors: bool = True
     prior_plane_height: float | None = None
     lpips_weight: float = 0.05
+    loss_pyramid: list[int] = field(default_factory=lambda: [1])
     render_backend: str = "auto"
     render_background: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0])
     optimizer_lr: float | None = None
@@ -123,6 +126,8 @@ class GafConfig(PreTrainedConfig):
         super().__post_init__()
         if self.stage not in STAGES:
             raise ValueError(f"policy.stage must be one of {list(STAGES)}, got {self.stage!r}")
+        if not self.loss_pyramid or any(int(s) < 1 for s in self.loss_pyramid):
+            raise ValueError(f"policy.loss_pyramid must list box sizes >= 1 (e.g. [1,2,4,8]), got {self.loss_pyramid}")
         if self.model_size not in SIZES:
             raise ValueError(f"policy.model_size must be one of {list(SIZES)}, got {self.model_size!r}")
         if self.dt_frames < 1 or self.n_action_steps < 1:

@@ -291,7 +291,7 @@ class GafPolicy(PreTrainedPolicy):
         fut = torch.where(future_ok[:, None, None, None, None], rendered[:, 1], pair.targets[:, 1])
         rendered = torch.stack([rendered[:, 0], fut], dim=1)
         if self._loss_fn is None:
-            self._loss_fn = GafLoss(lpips_weight=cfg.lpips_weight)
+            self._loss_fn = GafLoss(lpips_weight=cfg.lpips_weight, pyramid=tuple(cfg.loss_pyramid))
         out = self._loss_fn(rendered, pair.targets, g.means)
         info = {k: float(v) for k, v in out.items() if k != "loss"}
         info["future_valid_fraction"] = float(future_ok.float().mean())
