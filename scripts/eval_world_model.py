@@ -29,7 +29,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from overfit_world_model import add_start_arguments, make_model, make_optimizer, train_step
+from overfit_world_model import add_start_arguments, make_model, make_optimizer, start_plane_height, train_step
 
 from gafmodel.config import GafModelConfig
 from gafmodel.evaluation import as_float, evaluate_pairs, save_picture
@@ -161,9 +161,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         print(f"decoded {len(train_samples)} training pairs in {time.perf_counter() - t0:.1f} s")
         # Starting geometry from the TRAINING split's extrinsics (see make_model).
         first = split_pair(as_float(train_samples[0]), names)
-        plane = None if args.no_plane else args.plane_height
-        cap = {} if args.scale_max_px is None else {"scale_max_px": args.scale_max_px}
-        model = make_model(args.preset, args.seed, first.T_cam_from_world_inputs[0], plane, init_scale=0.005, **cap)
+        model = make_model(
+            args.preset, args.seed, first.T_cam_from_world_inputs[0], start_plane_height(args),
+            init_scale=0.005, scale_max_px=args.scale_max_px,
+        )  # fmt: skip
         curve = train(
             model, train_samples, names, args.steps, args.lr, args.batch_size, args.views_per_step,
             args.lpips_weight, args.time_budget, args.seed, backbone_lr_scale=args.backbone_lr_scale,

@@ -228,6 +228,7 @@ def make_model(
     T_inputs: torch.Tensor | None = None,
     plane_height: float | None = None,
     init_scale: float | None = None,
+    scale_max_px: float | None = None,
     **config: Any,
 ) -> GaussianActionField:
     """A fresh model, started at the input rig's geometry when ``T_inputs (V, 4, 4)`` is given.
@@ -240,6 +241,8 @@ def make_model(
     kw: dict[str, Any] = dict(config)
     if init_scale is not None:
         kw["init_scale"] = init_scale
+    if scale_max_px is not None:
+        kw["scale_max_px"] = scale_max_px
     model = GaussianActionField(GafModelConfig.preset(preset, **kw))
     if T_inputs is not None:
         model.set_scene_priors(T_inputs, plane_height)
@@ -286,6 +289,11 @@ def add_start_arguments(ap: argparse.ArgumentParser) -> None:
         "--pyramid", type=parse_sizes, default=(1, 2, 4, 8),
         help="box sizes (px) at which the MSE is summed, comma-separated (default 1,2,4,8; 1 = plain MSE)",
     )  # fmt: skip
+
+
+def start_plane_height(args: argparse.Namespace) -> float | None:
+    """The table plane z (m) of the start from :func:`add_start_arguments`' options, None for none."""
+    return None if args.no_plane else args.plane_height
 
 
 def parse_sizes(text: str) -> tuple[int, ...]:
@@ -341,13 +349,12 @@ def overfit(
         batch.T_cam_from_world_inputs[0] if scene_priors else None,
         plane_height,
         init_scale=init_scale,
-        **({} if scale_max_px is None else {"scale_max_px": scale_max_px}),
+        scale_max_px=scale_max_px,
     )
     loss_fn = GafLoss(lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None, pyramid=tuple(pyramid))
     optimizer, sched = make_optimizer(model, lr, backbone_lr_scale, steps)
     gen = torch.Generator().manual_seed(seed)
     history: list[dict[str, Any]] = []
-    t0 = time.perf_counter()
     per_step = min(views_per_step, len(batch.target_names))
     log(f"overfit: {preset} model (start depth {float(model.heads.prior_depth):.2f} m, plane z={plane_height}), "
         f"inputs {batch.input_names}, targets {batch.target_names}, {steps} steps, {per_step} views/step")  # fmt: skip
@@ -418,7 +425,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         eval_every=args.eval_every, seed=args.seed, time_budget=args.time_budget,
         lpips_weight=args.lpips_weight, coarse_fraction=args.coarse_fraction,
         supervise_inputs=args.input_targets, backbone_lr_scale=args.backbone_lr_scale,
-        plane_height=None if args.no_plane else args.plane_height, pyramid=args.pyramid,
+        plane_height=start_plane_height(args), pyramid=args.pyramid,
         scale_max_px=args.scale_max_px,
     )  # fmt: skip
     out = Path(args.out)
