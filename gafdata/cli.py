@@ -64,6 +64,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _closed_stdout() -> int:
+    """The reader of our output went away (``gafdata info --json | head``): stop quietly, exit 141
+    like a program killed by SIGPIPE, and keep Python from reporting the failed final flush."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+    return 141
+
+
 def _raise_interrupt(signum, frame):  # SIGTERM behaves like Ctrl-C: writers clean up
     raise KeyboardInterrupt
 
@@ -80,7 +89,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        return int(args._run(args) or 0)
+        rc = int(args._run(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return rc
+    except BrokenPipeError:
+        return _closed_stdout()
     except GafDataError as e:
         if os.environ.get("GAF_DEBUG"):
             raise

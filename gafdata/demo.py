@@ -104,8 +104,10 @@ class Demo:
 
     def convert(self) -> str:
         dataset = self.out / "dataset"
+        # Lossless images: the policy is trained on what a rollout sees (AV1 at its default quality is
+        # 34-38 dB from the raw renders, with pixels off by up to 130/255).
         run_logged(
-            _gafdata("convert", str(self.state.made["demos"]), "--out", str(dataset), "--workers", "2"),
+            _gafdata("convert", str(self.state.made["demos"]), "--out", str(dataset), "--workers", "2", "--images"),
             self.logs / "convert.log",
             "rerun it by hand with GAF_DEBUG=1 to see the cause",
         )

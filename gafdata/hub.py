@@ -12,6 +12,12 @@
 
 The endpoint and the token are the Hub's: ``HF_ENDPOINT``, ``HF_TOKEN`` or the login cache
 (``hf auth login``). Tokens are never printed, logged or written into a card; error messages are scrubbed.
+
+Timeouts: every request gaf makes through ``huggingface_hub`` fails when the server sends or accepts
+nothing for ``GAF_HUB_TIMEOUT`` seconds (default :data:`DEFAULT_HUB_TIMEOUT_S`; connecting is bounded by
+:data:`CONNECT_TIMEOUT_S`). A request that stalls is not retried; refused or dropped connections are
+retried by ``huggingface_hub`` (5 times, 1 to 8 s apart). Ctrl-C (or SIGTERM) stops a push or pull at
+once: no further request is sent, so nothing is committed.
 """
 
 from __future__ import annotations
@@ -23,7 +29,8 @@ import os
 import re
 import shutil
 import tempfile
-from collections.abc import Iterator, Mapping
+import threading
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -37,8 +44,139 @@ REPO_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*/[A-Za-z0-9][A-Za-z0-9._-]*
 MODEL_PATTERNS = ("*.safetensors", "*.json", "*.yaml", "*.md")
 
 
+#: Seconds a Hub request may go without the server sending or accepting a byte (``GAF_HUB_TIMEOUT``).
+DEFAULT_HUB_TIMEOUT_S = 60.0
+#: Seconds to open a connection to the Hub (at most ``GAF_HUB_TIMEOUT``).
+CONNECT_TIMEOUT_S = 10.0
+
+_CANCELLED = threading.Event()  # set by Ctrl-C: every further Hub request fails at once
+
+
 class HubError(GafDataError):
     """A Hub request failed (network, authentication, missing repo or revision)."""
+
+
+def hub_timeout_s() -> float:
+    """The per-request Hub timeout in seconds: ``GAF_HUB_TIMEOUT`` or :data:`DEFAULT_HUB_TIMEOUT_S`."""
+    raw = os.environ.get("GAF_HUB_TIMEOUT", "").strip()
+    if not raw:
+        return DEFAULT_HUB_TIMEOUT_S
+    try:
+        value = float(raw)
+    except ValueError:
+        value = -1.0
+    if not value > 0:
+        raise GafDataError(f"GAF_HUB_TIMEOUT={raw!r}: must be a positive number of seconds")
+    return value
+
+
+def _bounded_client_class() -> type:
+    """An ``httpx.Client`` whose timeouts end a request instead of letting ``huggingface_hub`` retry it, and
+    that refuses every request once Ctrl-C was pressed."""
+    import httpx
+
+    class HubTimeout(httpx.TransportError):
+        """No byte sent or received within the timeout (not retried: the server stalls)."""
+
+    class HubCancelled(httpx.TransportError):
+        """The user interrupted the command; no request may reach the Hub any more."""
+
+    def _stopped(e: Exception, request: httpx.Request) -> httpx.TransportError:
+        if _CANCELLED.is_set():
+            return HubCancelled("interrupted", request=request)
+        return HubTimeout(f"{request.method} {request.url.path}: no answer within {hub_timeout_s():g} s "
+                          "(GAF_HUB_TIMEOUT)", request=request)  # fmt: skip
+
+    class _Stream(httpx.SyncByteStream):
+        def __init__(self, inner: Any, request: httpx.Request) -> None:
+            self._inner, self._request = inner, request
+
+        def __iter__(self) -> Iterator[bytes]:
+            try:
+                for chunk in self._inner:
+                    if _CANCELLED.is_set():
+                        raise HubCancelled("interrupted", request=self._request)
+                    yield chunk
+            except httpx.TimeoutException as e:
+                raise _stopped(e, self._request) from e
+
+        def close(self) -> None:
+            self._inner.close()
+
+    class BoundedClient(httpx.Client):
+        def send(self, request: httpx.Request, **kwargs: Any) -> httpx.Response:
+            if _CANCELLED.is_set():
+                raise HubCancelled("interrupted", request=request)
+            try:
+                response = super().send(request, **kwargs)
+            except httpx.TimeoutException as e:
+                raise _stopped(e, request) from e
+            response.stream = _Stream(response.stream, request)
+            return response
+
+    return BoundedClient
+
+
+def _configure_client() -> None:
+    """Point ``huggingface_hub`` at a client with gaf's timeouts (rebuilt when ``GAF_HUB_TIMEOUT`` changes)."""
+    import httpx
+    from huggingface_hub import set_client_factory
+
+    try:
+        from huggingface_hub.utils._http import hf_request_event_hook
+
+        hooks: dict[str, list[Any]] = {"request": [hf_request_event_hook]}
+    except ImportError:  # pragma: no cover - another huggingface_hub layout
+        hooks = {}
+    timeout = hub_timeout_s()
+    _CANCELLED.clear()
+    if getattr(_configure_client, "timeout", None) == timeout:
+        return
+    client_class = _bounded_client_class()
+
+    def factory() -> httpx.Client:
+        return client_class(
+            event_hooks=hooks,
+            follow_redirects=True,
+            timeout=httpx.Timeout(timeout, connect=min(timeout, CONNECT_TIMEOUT_S)),
+        )
+
+    set_client_factory(factory)
+    _configure_client.timeout = timeout  # type: ignore[attr-defined]
+
+
+def interrupted_in_flight() -> bool:
+    """Whether Ctrl-C left Hub work of :func:`run_interruptible` running (its threads would hold the exit)."""
+    return _CANCELLED.is_set()
+
+
+def run_interruptible[T](fn: Callable[[], T]) -> T:
+    """``fn()`` in a worker thread, so that Ctrl-C in the main thread returns at once: it raises
+    ``KeyboardInterrupt`` here and makes every further Hub request of ``fn`` fail (so nothing is committed)."""
+    if threading.current_thread() is not threading.main_thread():
+        return fn()
+    box: dict[str, Any] = {}
+    done = threading.Event()  # waited on instead of join(): an interrupted join marks a live thread stopped
+
+    def target() -> None:
+        try:
+            box["value"] = fn()
+        except BaseException as e:  # handed to the caller's thread
+            box["error"] = e
+        finally:
+            done.set()
+
+    threading.Thread(target=target, name="gaf-hub", daemon=True).start()
+    try:
+        while not done.wait(0.1):
+            pass
+    except KeyboardInterrupt:
+        if not done.is_set():
+            _CANCELLED.set()
+        raise
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
 
 
 def check_repo_id(repo_id: str) -> str:
@@ -112,8 +250,11 @@ def _hub_errors(action: str, repo_id: str, after: str) -> Iterator[None]:
         cause = e.__cause__ or e.__context__
         detail = _scrub(f"{type(e).__name__}: {e}" + (f" ({type(cause).__name__}: {cause})" if cause else ""))
         raise HubError(f"{action} {repo_id} failed: {detail[:300]}; {after}") from e
-    except Exception as e:  # httpx transport errors and the like
-        if type(e).__module__.split(".")[0] not in ("httpx", "httpcore", "urllib3", "requests", "h11"):
+    except Exception as e:  # httpx transport errors (gaf's timeouts among them) and the like
+        import httpx
+
+        transport = isinstance(e, httpx.TransportError)
+        if not transport and type(e).__module__.split(".")[0] not in ("httpcore", "urllib3", "requests", "h11"):
             raise
         raise HubError(
             f"{action} {repo_id} failed: {_scrub(f'{type(e).__name__}: {e}')[:300]}; {after}"
@@ -123,6 +264,7 @@ def _hub_errors(action: str, repo_id: str, after: str) -> Iterator[None]:
 def _api():
     from huggingface_hub import HfApi
 
+    _configure_client()
     return HfApi(library_name="gaf")
 
 
@@ -219,27 +361,32 @@ def push_dataset(
             "(files already uploaded are not sent twice)"
         )
         api = _api()
-        with _hub_errors("push to", repo_id, after):
+
+        def upload() -> Any:
             api.create_repo(repo_id, repo_type="dataset", private=private, exist_ok=True)
             if branch:
                 api.create_branch(repo_id, branch=branch, repo_type="dataset", exist_ok=True)
-            info = api.create_commit(
+            return api.create_commit(
                 repo_id,
                 operations=ops,
                 commit_message=commit_message or f"gafdata push: {len(files)} dataset files",
                 repo_type="dataset",
                 revision=branch,
             )
+
+        with _hub_errors("push to", repo_id, after):
+            info = run_interruptible(upload)
         version = _codebase_version(root)
         if version:
             from huggingface_hub.errors import RevisionNotFoundError
 
-            with _hub_errors(
-                "tag", repo_id, "the dataset was pushed but LeRobot may not find its version tag"
-            ):
+            def tag() -> None:
                 with contextlib.suppress(RevisionNotFoundError):
                     api.delete_tag(repo_id, tag=version, repo_type="dataset")
                 api.create_tag(repo_id, tag=version, revision=info.oid, repo_type="dataset")
+
+            with _hub_errors("tag", repo_id, "the dataset was pushed but LeRobot may not find its version tag"):
+                run_interruptible(tag)
     log.info("pushed %s to %s (%d files)", root, repo_id, len(files))
     return str(info.commit_url)
 
@@ -257,17 +404,22 @@ def pull_dataset(
     """
     from huggingface_hub import snapshot_download
 
+    from gafdata.writer import check_output, publish
+
+    _configure_client()
+
     check_repo_id(repo_id)
     out = Path(out)
-    if out.exists() and not overwrite:
-        raise GafDataError(f"{out}: already exists; choose another --out or pass --overwrite")
+    check_output(out, (), overwrite)  # only a gaf dataset is ever replaced
     partial = out.parent / f".{out.name}.pull-partial"
     if partial.exists():
         shutil.rmtree(partial)
     out.parent.mkdir(parents=True, exist_ok=True)
     try:
         with _hub_errors("pull of", repo_id, f"nothing was written at {out}"):
-            snapshot_download(repo_id, repo_type="dataset", revision=revision, local_dir=partial)
+            run_interruptible(
+                lambda: snapshot_download(repo_id, repo_type="dataset", revision=revision, local_dir=partial)
+            )
         shutil.rmtree(partial / ".cache", ignore_errors=True)
         if not (partial / "meta" / "info.json").is_file():
             raise GafDataError(
@@ -286,13 +438,7 @@ def pull_dataset(
             raise ProfileError(
                 f"{repo_id}: the downloaded dataset is not valid: {problems[0]}{more}; nothing was written"
             )
-        if out.exists():
-            trash = out.parent / f".{out.name}.old-{os.getpid()}"
-            os.replace(out, trash)
-            os.replace(partial, out)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            os.replace(partial, out)
+        publish(partial, out, overwrite)
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise
@@ -375,15 +521,19 @@ def push_model(
     ops.append(CommitOperationAdd(path_in_repo="README.md", path_or_fileobj=card.encode()))
     api = _api()
     after = f"nothing was committed and {d} is unchanged; run the same `gafdata push-model` again"
-    with _hub_errors("push of the model to", repo_id, after):
+
+    def upload() -> Any:
         api.create_repo(repo_id, repo_type="model", private=private, exist_ok=True)
         if branch:
             api.create_branch(repo_id, branch=branch, repo_type="model", exist_ok=True)
-        info = api.create_commit(
+        return api.create_commit(
             repo_id,
             operations=ops,
             commit_message=commit_message or f"gafdata push-model: {config['type']} policy",
             repo_type="model",
             revision=branch,
         )
+
+    with _hub_errors("push of the model to", repo_id, after):
+        info = run_interruptible(upload)
     return str(info.commit_url)

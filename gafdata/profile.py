@@ -11,10 +11,19 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from gafdata.calibration import (
+    CALIB_PER_CAMERA,
+    DISTORTION_MODELS,
+    calibration_names,
+    distortion_problems,
+)
 from gafdata.errors import ProfileError
 
 PROFILE_NAME = "gaf"
-PROFILE_VERSION = "1.0"
+#: 1.1 records each camera's distortion (``distortion_model``, ``distortion_coeffs``, ``undistorted``).
+PROFILE_VERSION = "1.1"
+#: Versions this code reads: 1.0 datasets record no distortion (their cameras read with ``None``).
+PROFILE_VERSIONS: tuple[str, ...] = ("1.0", "1.1")
 GAF_META_FILE = "meta/gaf.json"
 DEFAULT_DT_FRAMES = 8
 
@@ -24,10 +33,10 @@ CALIBRATION_KEY = "observation.calibration"
 STATE_KEY = "observation.state"
 ACTION_KEY = "action"
 
-#: Per camera: 9 values of K (row-major) then 16 of T_cam_from_world (row-major).
-CALIB_PER_CAMERA = 25
 POSE_DIM = 8  # x, y, z (m, world), qx, qy, qz, qw, gripper opening in [0, 1]
 POSE_NAMES = ["x", "y", "z", "qx", "qy", "qz", "qw", "gripper"]
+#: The gripper element when a source has no gripper: 1.0, open (0.0 is closed), for every converter.
+NO_GRIPPER_OPENING = 1.0
 
 CameraRole = Literal["static", "wrist", "novel"]
 CAMERA_ROLES: tuple[str, ...] = ("static", "wrist", "novel")
@@ -43,23 +52,27 @@ def mask_key(camera: str) -> str:
     return MASK_KEY_PREFIX + camera
 
 
-def calibration_names(cameras: list[str]) -> list[str]:
-    """Element names of ``observation.calibration``: ``<cam>.K00 .. <cam>.K22, <cam>.T00 .. <cam>.T33``."""
-    names: list[str] = []
-    for cam in cameras:
-        names += [f"{cam}.K{r}{c}" for r in range(3) for c in range(3)]
-        names += [f"{cam}.T{r}{c}" for r in range(4) for c in range(4)]
-    return names
+__all__ = ["CALIB_PER_CAMERA", "DISTORTION_MODELS", "calibration_names"]  # owned by gafdata.calibration
 
 
 @dataclass(frozen=True)
 class CameraSpec:
-    """One camera of a dataset: name (``[a-z0-9_]+``), role and image size in pixels."""
+    """One camera of a dataset: name (``[a-z0-9_]+``), role, image size in pixels and distortion.
+
+    ``distortion_model`` (one of :data:`DISTORTION_MODELS`) and ``distortion_coeffs`` (OpenCV order,
+    as many as the model takes) describe the **stored** images together with the per-frame ``K``:
+    ``("none", ())`` for pinhole images. ``undistorted`` says whether the converter undistorted the
+    recorded images (then the model is ``none``). All three are ``None`` when read from a profile 1.0
+    dataset, which did not record them.
+    """
 
     name: str
     role: str
     width: int
     height: int
+    distortion_model: str | None = "none"
+    distortion_coeffs: tuple[float, ...] | None = ()
+    undistorted: bool | None = False
 
     def __post_init__(self) -> None:
         if not self.name or not all(ch.isalnum() or ch == "_" for ch in self.name):
@@ -68,6 +81,39 @@ class CameraSpec:
             raise ProfileError(f"camera {self.name!r}: role {self.role!r} is not one of {list(CAMERA_ROLES)}")
         if self.width <= 0 or self.height <= 0:
             raise ProfileError(f"camera {self.name!r}: size {self.width}x{self.height} must be positive")
+
+    @property
+    def distorted(self) -> bool:
+        """Whether the stored images carry lens distortion that ``K`` alone does not describe."""
+        return any(abs(v) > 1e-12 for v in self.distortion_coeffs or ())
+
+    def distortion_problems(self) -> list[str]:
+        """What breaks the profile in this camera's distortion record, one line each ([] when valid)."""
+        return distortion_problems(self.name, self.distortion_model, self.distortion_coeffs, self.undistorted)
+
+    def to_json(self) -> dict[str, Any]:
+        """The camera's entry of ``meta/gaf.json`` (distortion fields left out when not recorded)."""
+        d = asdict(self)
+        if self.distortion_coeffs is not None:
+            d["distortion_coeffs"] = [float(v) for v in self.distortion_coeffs]
+        return {k: v for k, v in d.items() if v is not None}
+
+    @classmethod
+    def from_json(cls, c: dict[str, Any]) -> CameraSpec:
+        """A camera entry of ``meta/gaf.json`` (profile 1.0 entries have no distortion fields)."""
+        coeffs = c.get("distortion_coeffs")
+        undistorted = c.get("undistorted")
+        if undistorted is not None and not isinstance(undistorted, bool):
+            raise TypeError(f"camera {c.get('name')!r}: undistorted is {undistorted!r}, not true or false")
+        return cls(
+            c["name"],
+            c["role"],
+            int(c["width"]),
+            int(c["height"]),
+            None if c.get("distortion_model") is None else str(c["distortion_model"]),
+            None if coeffs is None else tuple(float(v) for v in coeffs),
+            undistorted,
+        )
 
 
 @dataclass
@@ -89,13 +135,13 @@ class GafMeta:
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
-        d["cameras"] = [asdict(c) for c in self.cameras]
+        d["cameras"] = [c.to_json() for c in self.cameras]
         return d
 
     @classmethod
     def from_json(cls, d: dict[str, Any], where: str = GAF_META_FILE) -> GafMeta:
         try:
-            cams = [CameraSpec(c["name"], c["role"], int(c["width"]), int(c["height"])) for c in d["cameras"]]
+            cams = [CameraSpec.from_json(c) for c in d["cameras"]]
             return cls(
                 cameras=cams,
                 dt_frames=int(d["dt_frames"]),
@@ -107,9 +153,7 @@ class GafMeta:
                 has_masks=bool(d.get("has_masks", False)),
             )
         except (KeyError, TypeError, ValueError) as e:
-            raise ProfileError(
-                f"{where}: malformed ({type(e).__name__}: {e}); rewrite it with a converter"
-            ) from e
+            raise ProfileError(f"{where}: malformed ({type(e).__name__}: {e}); rewrite it with a converter") from e
 
     def write(self, root: Path) -> None:
         path = Path(root) / GAF_META_FILE

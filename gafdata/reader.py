@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import string
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,10 +19,10 @@ from typing import Any
 
 import numpy as np
 
+from gafdata.calibration import unpack_calibration
 from gafdata.errors import GafDataError, NotADatasetError, ProfileError
 from gafdata.profile import (
     ACTION_KEY,
-    CALIB_PER_CAMERA,
     CALIBRATION_KEY,
     STATE_KEY,
     GafMeta,
@@ -29,6 +31,18 @@ from gafdata.profile import (
 )
 
 FRAME_COLUMNS = ("index", "episode_index", "frame_index", "timestamp")
+#: LeRobot v3's file templates (``meta/info.json`` ``data_path`` / ``video_path``) and the fields each may use.
+PATH_TEMPLATES: dict[str, tuple[str, frozenset[str]]] = {
+    "data_path": (
+        "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+        frozenset({"chunk_index", "file_index"}),
+    ),
+    "video_path": (
+        "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4",
+        frozenset({"video_key", "chunk_index", "file_index"}),
+    ),
+}
+_PARTIAL_NAME = re.compile(r"^\.(?P<name>.+)\.partial$")
 
 
 @dataclass(frozen=True)
@@ -41,13 +55,76 @@ class Episode:
     stop: int
     video_from_timestamp: dict[str, float]
     video_file: dict[str, str]
+    data_file: str = ""
+
+
+def partial_conversion_problem(root: Path) -> str | None:
+    """Why ``root`` is the hidden ``.<name>.partial`` folder of an unfinished conversion (``None`` if not).
+
+    A conversion killed mid-way (or one that failed with ``--resume``) leaves it beside its ``--out``;
+    it is no dataset yet: ``gafdata convert ... --resume`` continues it, or it can be deleted.
+    """
+    root = Path(root)
+    m = _PARTIAL_NAME.match(root.name)
+    progress = (root / "meta" / "gaf_progress.json").is_file() and not (root / "meta" / "gaf.json").is_file()
+    if not (m or progress) or not root.is_dir():
+        return None
+    out = root.parent / m.group("name") if m else Path("DATASET")
+    return (
+        f"{root}: a partial conversion (an interrupted `gafdata convert --out {out}`), not a dataset yet; "
+        f"continue it with `gafdata convert INPUT... --out {out} --resume` (the same inputs and options) "
+        f"or remove the folder (`rm -r {root}`)"
+    )
+
+
+def dataset_file(root: Path, info: dict[str, Any], template_key: str, **values: Any) -> str:
+    """The path, relative to ``root``, that ``meta/info.json``'s ``template_key`` (``data_path`` or
+    ``video_path``) gives for ``values``; LeRobot's default template when the key is absent.
+
+    Raises :class:`ProfileError` when the template uses other fields than LeRobot's, does not format, or
+    names a file outside ``root`` (absolute, ``..``): a downloaded dataset never makes a reader open
+    files outside its own folder.
+    """
+    default, fields = PATH_TEMPLATES[template_key]
+    template = info.get(template_key) or default
+    where = f"{Path(root) / 'meta' / 'info.json'}: {template_key} {template!r}"
+    try:
+        if not isinstance(template, str):
+            raise TypeError("not a string")
+        used = {f for _, f, _, _ in string.Formatter().parse(template) if f is not None}
+        if not used <= fields:
+            raise ValueError(f"uses fields other than {sorted(fields)}")
+        rel = template.format(**values)
+    except (KeyError, IndexError, ValueError, TypeError) as e:
+        raise ProfileError(f"{where} is not a LeRobot path template ({e}); reconvert the dataset") from e
+    norm = os.path.normpath(rel.replace("\\", "/"))
+    if (
+        os.path.isabs(rel)
+        or rel.startswith(("/", "\\"))
+        or re.match(r"^[A-Za-z]:", rel)
+        or norm == ".."
+        or norm.startswith("../")
+        or "\0" in rel
+    ):
+        raise ProfileError(
+            f"{where} names {rel!r}, outside the dataset folder; refusing to read it "
+            "(a dataset may only name files inside its own folder; do not use this dataset)"
+        )
+    return rel
 
 
 def read_info(root: Path) -> dict[str, Any]:
-    """``meta/info.json`` of a LeRobot dataset, with one-line errors for the usual mistakes."""
+    """``meta/info.json`` of a LeRobot dataset, with one-line errors for the usual mistakes.
+
+    Raises :class:`NotADatasetError` for a missing folder, one without ``meta/info.json`` and the
+    kept ``.<name>.partial`` folder of an unfinished conversion (saying how to resume or remove it).
+    """
     root = Path(root)
     if not root.exists():
         raise NotADatasetError(f"{root}: no such file or folder")
+    partial = partial_conversion_problem(root)
+    if partial:
+        raise NotADatasetError(partial)
     path = root / "meta" / "info.json"
     if not root.is_dir() or not path.is_file():
         raise NotADatasetError(f"{root}: not a LeRobot dataset (no meta/info.json); pass a dataset folder")
@@ -107,10 +184,6 @@ class GafDataset:
         if not files:
             raise GafDataError(f"{self.root / 'meta/episodes'}: no episode metadata; the dataset is damaged")
         video_keys = [k for k, ft in self.features.items() if ft.get("dtype") == "video"]
-        vpath = (
-            self.info.get("video_path")
-            or "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
-        )
         episodes: list[Episode] = []
         for f in files:
             table = _read_parquet(f)
@@ -122,11 +195,23 @@ class GafDataset:
                     prefix = f"videos/{key}/"
                     if prefix + "from_timestamp" in row:
                         from_ts[key] = float(row[prefix + "from_timestamp"])
-                        vfile[key] = vpath.format(
+                        vfile[key] = dataset_file(
+                            self.root,
+                            self.info,
+                            "video_path",
                             video_key=key,
                             chunk_index=int(row[prefix + "chunk_index"]),
                             file_index=int(row[prefix + "file_index"]),
                         )
+                data_file = ""
+                if "data/chunk_index" in row and "data/file_index" in row:
+                    data_file = dataset_file(
+                        self.root,
+                        self.info,
+                        "data_path",
+                        chunk_index=int(row["data/chunk_index"]),
+                        file_index=int(row["data/file_index"]),
+                    )
                 episodes.append(
                     Episode(
                         index=int(row["episode_index"]),
@@ -135,6 +220,7 @@ class GafDataset:
                         stop=int(row["dataset_to_index"]),
                         video_from_timestamp=from_ts,
                         video_file=vfile,
+                        data_file=data_file,
                     )
                 )
         episodes.sort(key=lambda e: e.index)
@@ -207,8 +293,7 @@ class GafDataset:
         """``K (n, C, 3, 3)`` and ``T_cam_from_world (n, C, 4, 4)`` float32 of the given rows."""
         if self.calibration is None:
             raise ProfileError(f"{self.root}: no {CALIBRATION_KEY} feature; convert the dataset with gafdata")
-        c = self.calibration[np.atleast_1d(rows)].reshape(-1, len(self.camera_names), CALIB_PER_CAMERA)
-        return c[..., :9].reshape(-1, c.shape[1], 3, 3), c[..., 9:].reshape(-1, c.shape[1], 4, 4)
+        return unpack_calibration(self.calibration[np.atleast_1d(rows)], len(self.camera_names))
 
     # ── images ──────────────────────────────────────────────────────────
     def images(self, camera: str, rows: np.ndarray | list[int]) -> np.ndarray:
@@ -266,7 +351,12 @@ class GafDataset:
         if dec is None:
             if not path.is_file():
                 raise GafDataError(f"{path}: video file missing; the dataset is incomplete")
-            dec = _open_decoder(path)
+            try:
+                dec = _open_decoder(path)
+            except Exception as e:  # PyAV and torchcodec raise several types for damaged files
+                raise GafDataError(
+                    f"{path}: not a readable video ({type(e).__name__}: {e}); the dataset is damaged"
+                ) from e
             self._decoders[key] = dec
         try:
             return dec(timestamps)

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from gafdata.profile import CameraSpec
 from gafdata.reader import GafDataset, pair_index
 
 
 def dataset_summary(root: str | Path | GafDataset, dt_frames: int | None = None) -> dict[str, Any]:
     """Episodes, frames, pairs (at ``dt_frames``, default the dataset's), fps, cameras and features."""
     ds = root if isinstance(root, GafDataset) else GafDataset(root)
-    dt = int(dt_frames or ds.meta.dt_frames)
+    dt = int(ds.meta.dt_frames if dt_frames is None else dt_frames)
     lengths = [ep.length for ep in ds.episodes]
     return {
         "root": str(ds.root),
@@ -23,7 +23,7 @@ def dataset_summary(root: str | Path | GafDataset, dt_frames: int | None = None)
         "dt_frames": dt,
         "dt_seconds": dt / ds.fps if ds.fps else None,
         "episode_length": {"min": min(lengths), "max": max(lengths)} if lengths else None,
-        "cameras": [asdict(c) for c in ds.meta.cameras],
+        "cameras": [_camera_entry(c) for c in ds.meta.cameras],
         "has_masks": ds.meta.has_masks,
         "storage": "video" if any(f.get("dtype") == "video" for f in ds.features.values()) else "image",
         "source": ds.meta.source,
@@ -34,6 +34,14 @@ def dataset_summary(root: str | Path | GafDataset, dt_frames: int | None = None)
         },
         "profile_version": ds.meta.profile_version,
     }
+
+
+def _camera_entry(cam: CameraSpec) -> dict[str, Any]:
+    """A camera's ``meta/gaf.json`` entry plus ``distortion``: ``{model, coeffs, undistorted}`` of the
+    stored images (``None`` each for a profile 1.0 dataset, which did not record them)."""
+    coeffs = None if cam.distortion_coeffs is None else [float(v) for v in cam.distortion_coeffs]
+    distortion = {"model": cam.distortion_model, "coeffs": coeffs, "undistorted": cam.undistorted}
+    return {**cam.to_json(), "distortion": distortion}
 
 
 def format_summary(s: dict[str, Any]) -> str:
@@ -47,7 +55,12 @@ def format_summary(s: dict[str, Any]) -> str:
         "cameras",
     ]
     for c in s["cameras"]:
-        lines.append(f"  {c['name']:<16} {c['role']:<7} {c['width']}x{c['height']}")
+        lens = ""
+        if c.get("distortion_model") not in (None, "none"):
+            lens = f"  distorted ({c['distortion_model']}; K alone does not describe the images)"
+        elif c.get("undistorted"):
+            lens = "  undistorted by the converter"
+        lines.append(f"  {c['name']:<16} {c['role']:<7} {c['width']}x{c['height']}{lens}")
     lines.append("features")
     for k, f in s["features"].items():
         lines.append(f"  {k:<34} {f['dtype']:<8} {f['shape']}")

@@ -3,30 +3,46 @@
 :func:`validate_dataset` returns one line per problem (empty when the dataset is valid). Problems are
 aggregated per rule and camera, with a count and the first offending frame, so a broken dataset gives
 a short, readable list rather than one line per frame.
+
+It checks what a training run touches: the LeRobot layout (``codebase_version`` v3.0,
+``meta/tasks.parquet``, ``meta/stats.json``, ``data_path`` / ``video_path`` templates that stay inside
+the dataset folder), the totals of ``meta/info.json``, the global and episode indices against
+``meta/episodes``, every data and video file that ``meta/episodes`` names, and each video file decoded
+at its first and last referenced frame with the frame count and size ``meta/info.json`` states
+(``deep=True`` decodes every frame and every stored image).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from gafdata.errors import GafDataError, ProfileError
+from gafdata.errors import GafDataError, NotADatasetError, ProfileError, one_line
 from gafdata.profile import (
     ACTION_KEY,
     CALIB_PER_CAMERA,
     CALIBRATION_KEY,
     POSE_DIM,
+    PROFILE_VERSIONS,
     STATE_KEY,
     calibration_names,
     image_key,
     mask_key,
 )
-from gafdata.reader import GafDataset
+from gafdata.reader import PATH_TEMPLATES, Episode, GafDataset, _pyav_decoder, dataset_file, read_info
 
 QUAT_TOL = 1e-3
 RIGID_TOL = 1e-3
 TIME_TOL_S = 1e-4
+CODEBASE_VERSION = "v3.0"
+#: Files LeRobot's loader needs besides the data, and what they hold.
+REQUIRED_META = {
+    "meta/tasks.parquet": "the task text of every episode",
+    "meta/stats.json": "the normalisation stats that training reads",
+}
+_REDO = "the dataset is damaged or incomplete; convert or pull it again"
 
 
 def _first(mask: np.ndarray, ds: GafDataset) -> str:
@@ -41,6 +57,14 @@ def _check_meta(ds: GafDataset) -> list[str]:
     names = meta.camera_names
     if meta.profile != "gaf":
         problems.append(f"meta/gaf.json: profile is {meta.profile!r}, expected 'gaf'")
+    if meta.profile_version not in PROFILE_VERSIONS:
+        problems.append(
+            f"meta/gaf.json: profile_version {meta.profile_version!r} is not one of {list(PROFILE_VERSIONS)}; "
+            "convert the dataset with this gafdata"
+        )
+    elif meta.profile_version != "1.0":  # 1.0 recorded no distortion
+        for cam in meta.cameras:
+            problems += cam.distortion_problems()
     if meta.dt_frames < 1:
         problems.append(f"meta/gaf.json: dt_frames is {meta.dt_frames}, must be at least 1")
     if not names:
@@ -164,38 +188,218 @@ def _check_values(ds: GafDataset) -> list[str]:
     return problems
 
 
-def _check_masks(ds: GafDataset) -> list[str]:
+def _check_layout(root: Path, info: dict[str, Any]) -> list[str]:
+    """The LeRobot v3 layout: codebase version, the meta files training needs, safe path templates."""
     problems: list[str] = []
-    if not ds.meta.has_masks or not ds.episodes:
-        return problems
-    row = ds.episodes[0].start
-    for cam in ds.meta.cameras:
-        if mask_key(cam.name) not in ds.features:
-            continue
-        m = ds.masks(cam.name, [row])[0]
-        img = ds.images(cam.name, [row])[0]
-        if m.shape != img.shape[:2]:
-            problems.append(
-                f"{mask_key(cam.name)}: masks of the wrong size {list(m.shape)} "
-                f"(the images of camera {cam.name!r} are {list(img.shape[:2])})"
-            )
-    return problems
-
-
-def validate_dataset(root: str | Path) -> list[str]:
-    """Problems of the dataset at ``root`` against the gaf profile, one line each ([] when valid).
-
-    Raises :class:`GafDataError` when ``root`` cannot be opened at all (not a dataset, damaged files).
-    """
-    try:
-        ds = GafDataset(root)
-    except ProfileError as e:
-        return [str(e)]
-    problems = _check_meta(ds)
-    problems += _check_values(ds)
-    if not any(p.startswith("masks.") for p in problems):
+    version = info.get("codebase_version")
+    if version != CODEBASE_VERSION:
+        problems.append(
+            f"meta/info.json: codebase_version {version!r}, expected {CODEBASE_VERSION!r} (LeRobotDataset v3, "
+            "the only layout gafdata and LeRobot 0.6 read); upgrade a v2.1 dataset with "
+            "`python -m lerobot.scripts.convert_dataset_v21_to_v30`, then `gafdata convert` it"
+        )
+    for rel, what in REQUIRED_META.items():
+        if not (root / rel).is_file():
+            problems.append(f"{rel}: missing ({what}); {_REDO}")
+    sample = {"video_key": "observation.images.cam", "chunk_index": 0, "file_index": 0}
+    for key, (_, fields) in PATH_TEMPLATES.items():
         try:
-            problems += _check_masks(ds)
-        except GafDataError as e:
+            dataset_file(root, info, key, **{f: sample[f] for f in fields})
+        except ProfileError as e:
             problems.append(str(e))
     return problems
+
+
+def _check_totals(ds: GafDataset) -> list[str]:
+    problems: list[str] = []
+    have = {"total_frames": (ds.num_frames, "frames in data/"),
+            "total_episodes": (len(ds.episodes), "episodes in meta/episodes")}  # fmt: skip
+    for key, (n, what) in have.items():
+        stated = ds.info.get(key)
+        if stated != n:
+            problems.append(f"meta/info.json: {key} is {stated!r}, but the dataset has {n} {what}; {_REDO}")
+    return problems
+
+
+def _check_indices(ds: GafDataset) -> list[str]:
+    """Global ``index`` unique and 0..F-1; every frame's ``episode_index`` the episode meta/episodes puts it in."""
+    problems: list[str] = []
+    idx = ds.index
+    values, counts = np.unique(idx, return_counts=True)
+    dup = values[counts > 1]
+    if len(dup):
+        problems.append(
+            f"index: {len(dup)} value(s) on more than one frame, first {int(dup[0])}; "
+            f"every frame needs its own global index, {_REDO}"
+        )
+    elif not np.array_equal(idx, np.arange(len(idx))):
+        first = int(np.flatnonzero(idx != np.arange(len(idx)))[0])
+        problems.append(f"index: does not run 0..{len(idx) - 1} (row {first} has {int(idx[first])}); {_REDO}")
+    ep_ids = [ep.index for ep in ds.episodes]
+    if len(set(ep_ids)) != len(ep_ids):
+        problems.append(f"meta/episodes: episode_index values repeat ({sorted(ep_ids)[:10]}...); {_REDO}")
+    expected = np.full(len(idx), -1, dtype=np.int64)
+    for ep in ds.episodes:
+        if ep.stop - ep.start != ep.length:
+            problems.append(
+                f"meta/episodes: episode {ep.index} has length {ep.length} but spans index "
+                f"{ep.start}..{ep.stop - 1}; {_REDO}"
+            )
+        expected[(idx >= ep.start) & (idx < ep.stop)] = ep.index
+    bad = ds.episode_index != expected
+    if bad.any():
+        r = int(np.flatnonzero(bad)[0])
+        said = f"episode {int(expected[r])}" if expected[r] >= 0 else "no episode"
+        problems.append(
+            f"episode_index: {int(bad.sum())} frame(s) disagree with meta/episodes, first at index "
+            f"{int(idx[r])} (episode_index {int(ds.episode_index[r])}, meta/episodes: {said}); {_REDO}"
+        )
+    return problems
+
+
+def _check_data_files(ds: GafDataset) -> list[str]:
+    missing = sorted({ep.data_file for ep in ds.episodes if ep.data_file and not (ds.root / ep.data_file).is_file()})
+    return [f"{rel}: data file named by meta/episodes is missing; {_REDO}" for rel in missing]
+
+
+def _probe_video(path: Path) -> tuple[int, int, int]:
+    """``(frames, width, height)`` of the first video stream in ``path``, from the container header."""
+    import av
+
+    with av.open(str(path)) as container:
+        if not container.streams.video:
+            raise GafDataError("no video stream")
+        stream = container.streams.video[0]
+        return int(stream.frames or 0), int(stream.codec_context.width), int(stream.codec_context.height)
+
+
+def _decode_every_frame(path: Path, shape: tuple[int, ...]) -> tuple[int, str | None]:
+    """How many frames of ``path`` decode, and why decoding stopped early or a frame is wrong (or None)."""
+    import av
+
+    n = 0
+    try:
+        with av.open(str(path)) as container:
+            for frame in container.decode(container.streams.video[0]):
+                if (frame.height, frame.width) != shape[:2]:
+                    return n, f"frame {n} is {frame.width}x{frame.height}"
+                frame.to_ndarray(format="rgb24")
+                n += 1
+    except Exception as e:  # PyAV raises several types for damaged streams
+        return n, f"frame {n} does not decode ({type(e).__name__}: {one_line(str(e))})"
+    return n, None
+
+
+def _check_video_file(ds: GafDataset, key: str, rel: str, episodes: list[Episode], deep: bool) -> str | None:
+    path = ds.root / rel
+    named = f"{key}, episode {episodes[0].index}" + (f" and {len(episodes) - 1} more" if len(episodes) > 1 else "")
+    if not path.is_file():
+        return f"{rel}: video file missing (named by meta/episodes for {named}); {_REDO}"
+    if path.stat().st_size == 0:
+        return f"{rel}: video file is empty (0 bytes; {named}); {_REDO}"
+    shape = tuple(ds.features[key].get("shape", ()))
+    fps = ds.fps or 1
+    need = max(round((ep.video_from_timestamp[key] + ep.length / fps) * fps) for ep in episodes)
+    try:
+        frames, width, height = _probe_video(path)
+    except Exception as e:  # PyAV raises several types for garbage
+        return f"{rel}: not a readable video ({type(e).__name__}: {one_line(str(e))[:160]}); {_REDO}"
+    if (height, width) != shape[:2]:
+        return f"{rel}: video is {width}x{height}, meta/info.json gives {key} shape {list(shape)}; {_REDO}"
+    if deep:
+        frames, why = _decode_every_frame(path, shape)
+        if why:
+            return f"{rel}: {why} ({frames} frames decode, meta/episodes need {need}); {_REDO}"
+    if frames and frames < need:
+        return f"{rel}: has {frames} frames, meta/episodes need {need} ({named}); the video is truncated; {_REDO}"
+    if deep:
+        return None
+    first = min(ep.video_from_timestamp[key] for ep in episodes)
+    last = max(ep.video_from_timestamp[key] + (ep.length - 1) / fps for ep in episodes)
+    decode = _pyav_decoder(path)  # PyAV, not torchcodec: importing torch would cost validate seconds
+    for which, t in (("first", first), ("last", last)):
+        try:
+            got = decode([t])
+        except Exception as e:  # PyAV raises several types for damaged streams
+            cause = e.__cause__ or e
+            why = one_line(f"{type(cause).__name__}: {cause}").replace(str(path), rel)[:160]
+            return (
+                f"{rel}: the {which} referenced frame ({t:.3f} s, {named}) does not decode ({why}); "
+                f"the video is truncated or damaged; {_REDO}"
+            )
+        if tuple(got.shape[1:3]) != shape[:2]:
+            return (
+                f"{rel}: frames decode at {got.shape[2]}x{got.shape[1]}, meta/info.json gives {key} shape "
+                f"{list(shape)}; {_REDO}"
+            )
+    return None
+
+
+def _check_videos(ds: GafDataset, deep: bool) -> list[str]:
+    """Every video file meta/episodes names: present, readable, big enough, decodable at both ends."""
+    by_file: dict[tuple[str, str], list[Episode]] = {}
+    for ep in ds.episodes:
+        for key, rel in ep.video_file.items():
+            by_file.setdefault((key, rel), []).append(ep)
+    problems = [_check_video_file(ds, key, rel, eps, deep) for (key, rel), eps in by_file.items()]
+    return [p for p in problems if p]
+
+
+def _check_images(ds: GafDataset, deep: bool, skip: set[str]) -> list[str]:
+    """Stored (PNG) image features decode at their stated size: first and last row of each data file, or
+    every row with ``deep``."""
+    problems: list[str] = []
+    keys = [k for k, ft in ds.features.items() if ft.get("dtype") == "image" and k not in skip]
+    if not keys or not ds.num_frames:
+        return problems
+    if deep:
+        rows = np.arange(ds.num_frames)
+    else:
+        files = ds._image_file
+        rows = np.unique([r for f in np.unique(files) for r in np.flatnonzero(files == f)[[0, -1]]])
+    for key in keys:
+        shape = tuple(ds.features[key].get("shape", ()))
+        for start in range(0, len(rows), 64):
+            try:
+                got = ds._png_frames(key, rows[start : start + 64])
+            except GafDataError as e:
+                problems.append(f"{one_line(str(e))}; {_REDO}")
+                break
+            if tuple(got.shape[1:3]) != shape[:2]:
+                problems.append(
+                    f"{key}: images decode at {got.shape[2]}x{got.shape[1]}, meta/info.json gives shape "
+                    f"{list(shape)}; {_REDO}"
+                )
+                break
+    return problems
+
+
+def validate_dataset(root: str | Path, deep: bool = False) -> list[str]:
+    """Problems of the dataset at ``root`` against the gaf profile, one line each ([] when valid).
+
+    Each video file is decoded at its first and last referenced frame; ``deep=True`` decodes every
+    frame of every video and every stored image. Raises :class:`~gafdata.errors.NotADatasetError` when
+    ``root`` is no dataset at all (no ``meta/info.json``, or the partial folder of an unfinished
+    conversion); a dataset whose files cannot be read is reported as a problem.
+    """
+    root = Path(root)
+    info = read_info(root)
+    problems = _check_layout(root, info)
+    if any(p.startswith(f"{root / 'meta' / 'info.json'}: ") for p in problems):
+        return problems  # an unsafe or broken path template: open nothing it names
+    try:
+        ds = GafDataset(root)
+    except NotADatasetError:
+        raise
+    except GafDataError as e:
+        return [*problems, str(e)]
+    problems += _check_meta(ds)
+    problems += _check_values(ds)
+    problems += _check_totals(ds)
+    problems += _check_indices(ds)
+    media = _check_data_files(ds) + _check_videos(ds, deep)
+    mentioned = {k for k in ds.features if any(p.startswith(f"{k}: ") for p in problems)}
+    media += _check_images(ds, deep, skip=mentioned)
+    # Decoded sizes: video frames against their feature's shape, stored images and masks against theirs;
+    # _check_meta compares each mask feature's shape to its camera's.
+    return problems + media

@@ -42,7 +42,9 @@ def contact_sheet(
     import cv2
 
     ds = root if isinstance(root, GafDataset) else GafDataset(root)
-    dt = int(dt_frames or ds.meta.dt_frames)
+    dt = int(ds.meta.dt_frames if dt_frames is None else dt_frames)
+    if dt < 1:
+        raise GafDataError(f"{ds.root}: dt_frames {dt}: must be at least 1 (frames between t and t+Δt)")
     ep = ds.episode(episode)
     if frame < 0 or frame + dt >= ep.length:
         valid = len(pair_index([ep], dt))

@@ -18,6 +18,7 @@ Example::
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import logging
 import os
@@ -28,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from gafdata.calibration import CALIB_PER_CAMERA, pack_calibration
 from gafdata.errors import ConversionError, GafDataError, one_line
 from gafdata.geometry import is_rigid
 from gafdata.profile import (
@@ -49,13 +51,150 @@ log = logging.getLogger(__name__)
 
 PROGRESS_FILE = "meta/gaf_progress.json"
 
-__all__ = ["CameraSpec", "FramePairWriter", "build_features", "partial_path"]
+__all__ = [
+    "CameraSpec",
+    "FramePairWriter",
+    "build_features",
+    "check_output",
+    "check_partial",
+    "is_gaf_dataset",
+    "partial_path",
+    "source_inputs",
+]
+
+#: Below this many free bytes on the output's disk, a failed write is blamed on the full disk.
+LOW_DISK_BYTES = 16 * 1024 * 1024
 
 
 def partial_path(out: Path) -> Path:
     """The hidden folder beside ``out`` where a conversion is assembled before it is published."""
     out = Path(out)
     return out.parent / f".{out.name}.partial"
+
+
+def source_inputs(inputs: Sequence[str | Path]) -> list[str]:
+    """The inputs as ``meta/gaf.json`` (and so the dataset card) records them: relative to their common
+    folder (a single input: its name), never the absolute path of the machine that converted them."""
+    paths = [Path(i).resolve() for i in inputs]
+    if not paths:
+        return []
+    if len(paths) == 1:
+        return [paths[0].name]
+    common = Path(os.path.commonpath(paths))
+    return [p.name if p == common else p.relative_to(common).as_posix() for p in paths]
+
+
+def is_gaf_dataset(path: str | Path) -> bool:
+    """Whether ``path`` is a folder gaf wrote: a dataset (``meta/info.json`` and ``meta/gaf.json``) or a
+    kept partial of one (``meta/info.json`` and ``meta/gaf_progress.json``). Symlinks never are."""
+    p = Path(path)
+    if p.is_symlink() or not p.is_dir() or not (p / "meta" / "info.json").is_file():
+        return False
+    return (p / "meta" / "gaf.json").is_file() or (p / PROGRESS_FILE).is_file()
+
+
+def check_output(out: str | Path, inputs: Sequence[str | Path] = (), overwrite: bool = False) -> None:
+    """Refuse an output path that would destroy something: one line naming what and what to do.
+
+    ``out`` may never be one of ``inputs`` or a folder above one (whatever ``overwrite`` says). When
+    ``out`` exists it is replaced only with ``overwrite`` and only when it is a gaf dataset
+    (:func:`is_gaf_dataset`); a file, a symlink or any other folder is left alone.
+    """
+    out = Path(out)
+    for above in out.parents:  # the nearest existing folder above out: a file there fails only at the end
+        if above.exists():
+            if not above.is_dir():
+                raise GafDataError(f"--out {out}: {above} is a file, not a folder; choose an --out in a folder")
+            break
+    target = out.resolve()
+    for inp in inputs:
+        src = Path(inp)
+        if not (src.exists() or src.is_symlink()):
+            continue  # a Hub repo id, not a path
+        real = src.resolve()
+        if real == target or target in real.parents:
+            what = "is" if real == target else "holds"
+            raise GafDataError(f"--out {out} {what} the input {inp}; choose an --out outside every input")
+    if not (out.exists() or out.is_symlink()):
+        return
+    if not overwrite:
+        raise GafDataError(f"{out}: already exists; choose another --out or pass --overwrite")
+    if not is_gaf_dataset(out):
+        kind = "a symlink" if out.is_symlink() else "a folder" if out.is_dir() else "a file"
+        raise GafDataError(
+            f"{out}: is {kind} that is not a gaf dataset; --overwrite only replaces a dataset gafdata wrote "
+            "(remove it yourself or choose another --out)"
+        )
+
+
+def check_partial(out: str | Path, resume: bool = False, force: bool = False) -> None:
+    """Refuse to start over silently: a kept partial conversion beside ``out`` (``.<name>.partial``, left
+    by an interrupted or failed multi-input run) is continued with ``resume`` and discarded only with
+    ``force``; anything else is an error naming both options."""
+    partial = partial_path(Path(out))
+    if resume or force or not (partial.is_dir() or partial.is_symlink()):
+        return
+    raise GafDataError(f"{partial}: is a kept partial conversion: add --resume to continue it or --force to start over")
+
+
+def _remove(path: Path) -> None:
+    """Delete a file or a folder tree (best effort)."""
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+
+
+def publish(partial: Path, out: Path, overwrite: bool) -> None:
+    """Rename the finished folder ``partial`` to ``out``, replacing an existing gaf dataset at ``out`` only
+    with ``overwrite``; nothing of the old one is left behind."""
+    if not (out.exists() or out.is_symlink()):
+        os.replace(partial, out)
+        return
+    if not overwrite:
+        raise GafDataError(f"{out}: appeared during the conversion; not overwriting it")
+    check_output(out, (), overwrite=True)
+    trash = out.parent / f".{out.name}.old-{os.getpid()}"
+    _remove(trash)
+    os.replace(out, trash)
+    try:
+        os.replace(partial, out)
+    except BaseException:
+        os.replace(trash, out)
+        raise
+    _remove(trash)
+
+
+def _disk_full(path: Path, error: BaseException | None) -> str | None:
+    """A reason naming the full disk when ``error`` (or its cause) is ENOSPC/EDQUOT or the disk of ``path``
+    has less than :data:`LOW_DISK_BYTES` free; else ``None``."""
+    e: BaseException | None = error
+    while e is not None:
+        if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
+            return f"no space left on the device of {path} ({os.strerror(e.errno)})"
+        e = e.__cause__ or e.__context__
+    try:
+        free = shutil.disk_usage(path).free
+    except OSError:
+        return None
+    if free < LOW_DISK_BYTES:
+        return f"no space left on the device of {path} ({free / 2**20:.1f} MiB free)"
+    return None
+
+
+class _ImageWriteErrors(logging.Handler):
+    """Collects the image-write failures LeRobot only logs (``lerobot.datasets.image_writer``)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.ERROR)
+        self.errors: list[tuple[str, str, BaseException | None]] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        args = record.args if isinstance(record.args, tuple) else ()
+        exc = next((a for a in args if isinstance(a, BaseException)), None)
+        path = next((str(a) for a in args if isinstance(a, str | os.PathLike)), "an image")
+        self.errors.append((record.getMessage(), path, exc))
 
 
 def build_features(
@@ -87,7 +226,7 @@ def build_features(
     names = [c.name for c in cameras]
     feats[CALIBRATION_KEY] = {
         "dtype": "float32",
-        "shape": (25 * len(cameras),),
+        "shape": (CALIB_PER_CAMERA * len(cameras),),
         "names": calibration_names(names),
     }
     feats[STATE_KEY] = {"dtype": "float32", "shape": (POSE_DIM,), "names": list(POSE_NAMES)}
@@ -152,6 +291,79 @@ def _embed_only_when_needed() -> Iterator[None]:
         dataset_writer.embed_images = original
 
 
+def _resume_problem(partial: Path, completed: Sequence[str]) -> str | None:
+    """Why the partial folder cannot be continued as it is, or ``None`` when every episode it holds checks:
+    ``meta/info.json``, the progress file, the episode and task tables and every data and video file the
+    episodes point to agree and are complete (a folder whose writer was killed has open parquet files)."""
+    import pyarrow.parquet as pq
+
+    try:
+        info = json.loads((partial / "meta" / "info.json").read_text())
+    except (OSError, ValueError) as e:
+        return f"meta/info.json is unreadable ({type(e).__name__})"
+    total = int(info.get("total_episodes") or 0)
+    if total == 0:
+        return "it holds no finished episode"
+    if total != len(completed):
+        return f"meta/info.json lists {total} episodes, its progress file {len(completed)}"
+    episode_files = sorted((partial / "meta" / "episodes").rglob("*.parquet"))
+    if not episode_files:
+        return "it has no meta/episodes file (the conversion stopped before LeRobot wrote one)"
+    rel = "meta/tasks.parquet"
+    try:
+        pq.read_metadata(partial / rel)
+        tables = []
+        for f in episode_files:
+            rel = f.relative_to(partial).as_posix()
+            tables.append(pq.read_table(f))
+        import pyarrow as pa
+
+        episodes = pa.concat_tables(tables, promote_options="default").to_pylist()
+        if len(episodes) != total:
+            return f"meta/episodes holds {len(episodes)} episodes, meta/info.json {total}"
+        frames = 0
+        seen: set[str] = set()
+        for ep in episodes:
+            keys = [("data", info["data_path"], {})]
+            keys += [
+                (f"videos/{k}", info.get("video_path") or "", {"video_key": k})
+                for k in {c.split("/")[1] for c in ep if c.startswith("videos/") and c.endswith("/chunk_index")}
+            ]
+            for prefix, pattern, extra in keys:
+                rel = pattern.format(
+                    chunk_index=ep[f"{prefix}/chunk_index"], file_index=ep[f"{prefix}/file_index"], **extra
+                )
+                if rel in seen:
+                    continue
+                seen.add(rel)
+                if not (partial / rel).is_file() or (partial / rel).stat().st_size == 0:
+                    return f"{rel} is missing"
+                if rel.endswith(".parquet"):
+                    frames += pq.read_metadata(partial / rel).num_rows
+    except Exception as e:  # a truncated parquet file, a missing column: the partial is not to be trusted
+        return f"{rel} is unreadable ({type(e).__name__})"
+    if frames != int(info.get("total_frames") or 0):
+        return f"the data files hold {frames} frames, meta/info.json {info.get('total_frames')}"
+    return None
+
+
+@contextlib.contextmanager
+def _hub_offline() -> Iterator[None]:
+    """Make every ``huggingface_hub`` request fail at once (``HF_HUB_OFFLINE``): a local partial is all a
+    resumed conversion may read, whatever LeRobot would fetch."""
+    try:
+        from huggingface_hub import constants
+    except ImportError:
+        yield
+        return
+    before = constants.HF_HUB_OFFLINE
+    constants.HF_HUB_OFFLINE = True
+    try:
+        yield
+    finally:
+        constants.HF_HUB_OFFLINE = before
+
+
 class FramePairWriter:
     """Write episodes of synchronised multi-camera frames into a gaf dataset (see module docstring)."""
 
@@ -180,6 +392,8 @@ class FramePairWriter:
         self.vcodec: str | None = None
         self._copied: set[str] = set()  # cameras whose recorded JPEG frames are copied
         self._copied_before: set[str] | None = None  # the same, of the conversion this one resumes
+        self._image_errors = _ImageWriteErrors()
+        logging.getLogger("lerobot.datasets.image_writer").addHandler(self._image_errors)
 
     # ── construction ────────────────────────────────────────────────────
     @classmethod
@@ -219,8 +433,10 @@ class FramePairWriter:
         names = [c.name for c in cameras]
         if not cameras or len(set(names)) != len(names):
             raise GafDataError(f"cameras {names}: need at least one camera and unique names")
-        if out.exists() and not overwrite:
-            raise GafDataError(f"{out}: already exists; choose another --out or pass --overwrite")
+        bad_distortion = [p for c in cameras for p in c.distortion_problems()]
+        if bad_distortion:
+            raise GafDataError(bad_distortion[0])
+        check_output(out, (), overwrite)
         meta = GafMeta(
             cameras=list(cameras),
             dt_frames=int(dt_frames),
@@ -249,8 +465,18 @@ class FramePairWriter:
 
         completed: list[str] = []
         copied_before: set[str] | None = None
-        if resume and partial.is_dir() and (partial / "meta" / "info.json").is_file():
-            progress = json.loads((partial / PROGRESS_FILE).read_text()) if (partial / PROGRESS_FILE).is_file() else {}
+        progress: dict[str, Any] = {}
+        usable = resume and partial.is_dir() and (partial / "meta" / "info.json").is_file()
+        if usable:
+            try:
+                progress = json.loads((partial / PROGRESS_FILE).read_text())
+            except (OSError, ValueError):
+                progress = {}
+            problem = _resume_problem(partial, progress.get("completed_sources", []))
+            if problem:
+                log.warning("%s: cannot be resumed as it is (%s); converting every episode again", partial, problem)
+                usable = False
+        if usable:
             old = progress.get("gaf_meta")
             if old is not None and GafMeta.from_json(old).to_json() != meta.to_json():
                 raise GafDataError(
@@ -267,17 +493,18 @@ class FramePairWriter:
                 )
             completed = list(progress.get("completed_sources", []))
             copied_before = set(progress.get("copied", []))
-            ds = LeRobotDataset.resume(
-                repo,
-                root=partial,
-                streaming_encoding=True,
-                rgb_encoder=rgb_encoder,
-                encoder_threads=threads,
-            )
+            with _hub_offline():  # everything is local: LeRobot must never look the repo id up on the Hub
+                ds = LeRobotDataset.resume(
+                    repo,
+                    root=partial,
+                    streaming_encoding=True,
+                    rgb_encoder=rgb_encoder,
+                    encoder_threads=threads,
+                )
             log.info("resuming %s: %d episodes already converted", partial, len(completed))
         else:
-            if partial.exists():
-                shutil.rmtree(partial)
+            if partial.exists() or partial.is_symlink():
+                _remove(partial)
             features = build_features(cameras, video, masks, static_calibration, extra_features)
             ds = LeRobotDataset.create(
                 repo_id=repo,
@@ -319,8 +546,9 @@ class FramePairWriter:
         masks: per camera ``bool/uint8 (H, W)`` gripper pixels (required when the dataset has masks).
         """
         frame: dict[str, Any] = {"task": task}
-        calib = np.empty((len(self._cams), 25), dtype=np.float32)
-        for i, cam in enumerate(self._cams):
+        ks: list[np.ndarray] = []
+        ts: list[np.ndarray] = []
+        for cam in self._cams:
             name = cam.name
             if name not in images or name not in K or name not in T_cam_from_world:
                 raise ConversionError(f"frame {self._frames_in_episode}: camera {name!r} lacks an image, K or T")
@@ -348,8 +576,9 @@ class FramePairWriter:
             if t.shape != (4, 4):
                 raise ConversionError(f"camera {name!r}: T_cam_from_world is not a rigid 4x4 transform")
             frame[image_key(name)] = img
-            calib[i, :9] = k.reshape(9)
-            calib[i, 9:] = t.reshape(16)
+            ks.append(k)
+            ts.append(t)
+        calib = pack_calibration(ks, ts).reshape(len(self._cams), CALIB_PER_CAMERA)
         # One batched rigidity check for all cameras (a third of the per-frame cost of checking each).
         if not is_rigid(calib[:, 9:].reshape(-1, 4, 4).astype(np.float64), atol=1e-3):
             bad = next(c.name for i, c in enumerate(self._cams) if not is_rigid(calib[i, 9:].reshape(4, 4), 1e-3))
@@ -376,8 +605,41 @@ class FramePairWriter:
                 frame[mask_key(cam.name)] = np.repeat((m.astype(bool).astype(np.uint8) * 255)[..., None], 3, -1)
         for key, value in (extra or {}).items():
             frame[key] = value
-        self._ds.add_frame(frame)
+        with self._blame_disk("writing a frame"):
+            self._ds.add_frame(frame)
+            self._raise_image_errors()
         self._frames_in_episode += 1
+
+    def _raise_image_errors(self) -> None:
+        """Raise the first image write LeRobot failed (it only logs them), naming the file and the cause."""
+        if not self._image_errors.errors:
+            return
+        message, path, exc = self._image_errors.errors[0]
+        full = _disk_full(self.partial.parent, exc)
+        with contextlib.suppress(ValueError):
+            path = Path(path).relative_to(self.partial).as_posix()
+        raise ConversionError(
+            f"{self.out}: writing {path} failed: {full or one_line(message)}; "
+            + ("free some space and rerun" if full else "check the output folder")
+            + "; nothing was published"
+        ) from exc
+
+    @contextlib.contextmanager
+    def _blame_disk(self, what: str) -> Iterator[None]:
+        """Turn an ``OSError`` of LeRobot's writer into a one-line :class:`ConversionError` that names the
+        full disk when it is one (an image LeRobot failed to write surfaces later as a missing file)."""
+        try:
+            yield
+        except GafDataError:
+            raise
+        except OSError as e:
+            self._raise_image_errors()
+            full = _disk_full(self.partial.parent, e)
+            if full:
+                raise ConversionError(f"{self.out}: {what} failed: {full}; free some space and rerun") from e
+            raise ConversionError(
+                f"{self.out}: {what} failed ({type(e).__name__}: {one_line(str(e))}); nothing was published"
+            ) from e
 
     def save_episode(self, source_id: str | None = None) -> None:
         """Close the current episode (encode its videos, write its rows).
@@ -387,8 +649,9 @@ class FramePairWriter:
         """
         if self._frames_in_episode == 0:
             raise ConversionError("save_episode: the episode has no frames")
-        with _embed_only_when_needed():
+        with self._blame_disk("saving an episode"), _embed_only_when_needed():
             self._ds.save_episode()
+            self._raise_image_errors()
         self.episodes_written += 1
         self.frames_written += self._frames_in_episode
         self._frames_in_episode = 0
@@ -404,30 +667,32 @@ class FramePairWriter:
 
     # ── publishing ──────────────────────────────────────────────────────
     def close(self) -> Path:
-        """Finalise the dataset and publish it atomically at :attr:`out`; returns that path."""
+        """Finalise the dataset and publish it atomically at :attr:`out`; returns that path.
+
+        Any failure (an unsaved episode, a full disk while LeRobot flushes its metadata) aborts: the
+        temporary folder is removed (or kept for ``--resume``) and nothing appears at :attr:`out`.
+        """
         if self._closed:
             return self.out
-        if self._frames_in_episode:
-            raise ConversionError("close: an episode has frames but was never saved (call save_episode)")
-        total = self._ds.meta.total_episodes
-        if total == 0:
+        try:
+            if self._frames_in_episode:
+                raise ConversionError("close: an episode has frames but was never saved (call save_episode)")
+            total = self._ds.meta.total_episodes
+            if total == 0:
+                raise ConversionError(f"{self.out}: nothing to write, no episode was converted")
+            with self._blame_disk("finalising the dataset"):
+                self._ds.finalize()
+                self._raise_image_errors()
+                if self._copied:
+                    record_copied_streams(self.partial, [image_key(c) for c in sorted(self._copied)])
+                self.meta.write(self.partial)
+                (self.partial / PROGRESS_FILE).unlink(missing_ok=True)
+                publish(self.partial, self.out, self._overwrite)
+        except BaseException:
             self.abort()
-            raise ConversionError(f"{self.out}: nothing to write, no episode was converted")
-        self._ds.finalize()
-        if self._copied:
-            record_copied_streams(self.partial, [image_key(c) for c in sorted(self._copied)])
-        self.meta.write(self.partial)
-        (self.partial / PROGRESS_FILE).unlink(missing_ok=True)
-        if self.out.exists():
-            if not self._overwrite:
-                raise GafDataError(f"{self.out}: appeared during the conversion; not overwriting it")
-            trash = self.out.parent / f".{self.out.name}.old-{os.getpid()}"
-            os.replace(self.out, trash)
-            os.replace(self.partial, self.out)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            os.replace(self.partial, self.out)
+            raise
         self._closed = True
+        self._detach()
         return self.out
 
     def abort(self) -> None:
@@ -435,16 +700,29 @@ class FramePairWriter:
         if self._closed:
             return
         self._closed = True
+        self._detach()
         try:
             self.discard_episode()
             self._ds.finalize()
         except Exception as e:  # finalising a broken writer must not hide the original error
             log.debug("finalize during abort failed: %s", one_line(str(e)))
-        if self._keep_partial and self._ds.meta.total_episodes > 0:
-            self._write_progress()
-            log.warning("partial conversion kept at %s; rerun with --resume to continue", self.partial)
+        kept = False
+        if self._keep_partial and self.partial.is_dir() and self._ds.meta.total_episodes > 0:
+            try:
+                self._write_progress()
+                kept = _resume_problem(self.partial, self.completed_sources) is None
+            except OSError as e:
+                log.debug("progress not written during abort: %s", one_line(str(e)))
+        if kept:
+            log.warning(
+                "partial conversion kept at %s; rerun with --resume to continue (or --force to start over)",
+                self.partial,
+            )
         else:
-            shutil.rmtree(self.partial, ignore_errors=True)
+            _remove(self.partial)
+
+    def _detach(self) -> None:
+        logging.getLogger("lerobot.datasets.image_writer").removeHandler(self._image_errors)
 
     def _write_progress(self) -> None:
         path = self.partial / PROGRESS_FILE

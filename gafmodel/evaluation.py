@@ -18,6 +18,7 @@ import torch
 from gafmodel import geometry as geo
 from gafmodel.init_action import init_action
 from gafmodel.metrics import image_metrics, mean_metrics, psnr
+from gafmodel.motion_supervision import pair_gripper_targets
 from gafmodel.world_model import (
     DEFAULT_INPUT_CAMERAS,
     GaussianActionField,
@@ -73,15 +74,25 @@ def evaluate_pairs(
         T_w_c1 = geo.invert_transform(batch.T_cam_from_world_inputs[:, 0])
         T = batch.T_cam_from_world_targets[:, 1] @ T_w_c1[:, None]
         static, _, _ = g.render(batch.K_targets[:, 1], T, H, W, background=WHITE)
-        row["psnr_future_static"] = float(
-            psnr(static.permute(0, 1, 4, 2, 3).clamp(0, 1), batch.targets[:, 1]).mean()
-        )
-        # Init action vs the recorded end-effector motion.
-        if batch.masks_inputs is not None and "state" in s and int(batch.masks_inputs.sum()) >= 3:
+        static = static.permute(0, 1, 4, 2, 3).clamp(0, 1)
+        row["psnr_future_static"] = float(psnr(static, batch.targets[:, 1]).mean())
+        grip = pair_gripper_targets(batch) if batch.state is not None else None
+        if grip is not None and grip.future_masks is not None and int(grip.future_masks.sum()) > 0:
+            # Gripper region at t + dt (mesh at the recorded pose): where motion shows, if anywhere.
+            row["psnr_future_gripper"] = masked_psnr(rendered[:, 1], batch.targets[:, 1], grip.future_masks)
+            row["psnr_future_gripper_static"] = masked_psnr(static, batch.targets[:, 1], grip.future_masks)
+        # Init action vs the recorded end-effector motion, from the gripper's pixels as a rollout finds
+        # them (the mesh at the current pose; the dataset's masks when there is no state).
+        mask_in = None
+        if grip is not None:
+            mask_in = grip.mask.reshape(batch.inputs.shape[0], batch.inputs.shape[1], *batch.inputs.shape[-2:])
+        elif batch.masks_inputs is not None:
+            mask_in = batch.masks_inputs
+        if mask_in is not None and "state" in s and int(mask_in.sum()) >= 3:
             T_ee = ee_pose(s["state"][0])[None]
             T_ee_next = ee_pose(s["state"][1])[None]
             try:
-                steps = init_action(g, batch.masks_inputs, T_ee, T_w_c1.double(), n_steps=n_steps)
+                steps = init_action(g, mask_in, T_ee, T_w_c1.double(), n_steps=n_steps)
             except ValueError:
                 steps = None
             if steps is not None:
@@ -90,7 +101,11 @@ def evaluate_pairs(
                 row["init_action_rot_deg"] = float(
                     torch.rad2deg(geo.rotation_angle(d[:3, :3] @ T_ee_next[0, :3, :3].T))
                 )
+                # Holding still errs by the whole recorded motion.
                 row["ee_motion_mm"] = float((T_ee_next[0, :3, 3] - T_ee[0, :3, 3]).norm() * 1e3)
+                row["hold_still_rot_deg"] = float(
+                    torch.rad2deg(geo.rotation_angle(T_ee[0, :3, :3] @ T_ee_next[0, :3, :3].T))
+                )
         rows.append(row)
         p = psnr(rendered, batch.targets)[0]  # (2, M)
         for j, name in enumerate(batch.target_names):
@@ -104,6 +119,13 @@ def evaluate_pairs(
         for name, v in per_cam.items()
     }
     return mean, rows, first
+
+
+def masked_psnr(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> float:
+    """PSNR (dB) over the pixels of ``mask (B, M, H, W)`` of ``pred``, ``target`` ``(B, M, 3, H, W)`` in [0, 1]."""
+    m = mask[:, :, None].to(pred.dtype).expand_as(pred)
+    mse = float(((pred.clamp(0, 1) - target.clamp(0, 1)).pow(2) * m).sum() / m.sum().clamp_min(1.0))
+    return -10.0 * float(np.log10(max(mse, 1e-10)))
 
 
 def save_picture(path: str | Path, batch: PairBatch, rendered: torch.Tensor, index: int = 0) -> Path:

@@ -236,3 +236,50 @@ def init_action(
     T_ee = T_world_from_ee.to(torch.float64)
     T_end = T_delta @ T_ee
     return interpolate_poses(T_ee, T_end, n_steps).to(T_world_from_ee.dtype)
+
+
+def predicted_opening(
+    gaussians: Gaussians,
+    part: Tensor,
+    T_world_from_ee: Tensor,
+    T_world_from_ee_future: Tensor,
+    T_world_from_cam0: Tensor,
+    opening: Tensor,
+    min_points: int = 3,
+) -> Tensor:
+    """The gripper opening at t + dt ``(B,)`` in [0, 1], read off the fingers' future Gaussians.
+
+    Args:
+        gaussians: model output in cam0's frame.
+        part: ``(B, V, H, W)`` int64 part id of each input pixel (:func:`gafmodel.gripper.render_gripper` at
+            the current pose: 2 left finger, 3 right finger).
+        T_world_from_ee, T_world_from_ee_future: ``(B, 4, 4)`` the current pose and the init action's end pose.
+        T_world_from_cam0: ``(B, 4, 4)``.
+        opening: ``(B,)`` the current opening in [0, 1].
+
+    Each finger slides along the EE y axis (left +y, right -y; ``FINGER_MAX_TRAVEL`` m per unit of
+    opening). The opacity-weighted mean y of a finger's Gaussians, now in the current EE frame and
+    later (``mu + delta_mu``) in the future EE frame, gives its stroke; the opening changes by half the
+    left stroke minus the right one. A sample with fewer than ``min_points`` Gaussians on either finger
+    keeps its current opening.
+    """
+    from gafmodel.gripper import FINGER_MAX_TRAVEL, PART_LEFT, PART_RIGHT
+
+    B = gaussians.batch_size
+    if part.shape != (B, gaussians.n_views, gaussians.height, gaussians.width):
+        raise ValueError(f"part must be (B, V, H, W), got {tuple(part.shape)}")
+    p = part.reshape(B, -1)
+    T_wc = T_world_from_cam0.double()
+    now_ee = transform_points(torch.linalg.inv(T_world_from_ee.double()) @ T_wc, gaussians.means.detach().double())
+    fut = (gaussians.means + gaussians.delta_means).detach().double()
+    fut_ee = transform_points(torch.linalg.inv(T_world_from_ee_future.double()) @ T_wc, fut)
+    w = gaussians.opacities.detach().double()
+    strokes, ok = [], torch.ones(B, dtype=torch.bool, device=p.device)
+    for pid in (PART_LEFT, PART_RIGHT):
+        m = (p == pid).double() * w
+        ok &= (p == pid).sum(-1) >= min_points
+        den = m.sum(-1).clamp_min(1e-12)
+        strokes.append(((fut_ee[..., 1] - now_ee[..., 1]) * m).sum(-1) / den)
+    delta = (strokes[0] - strokes[1]) / 2 / FINGER_MAX_TRAVEL
+    out = (opening.double() + delta).clamp(0.0, 1.0)
+    return torch.where(ok, out, opening.double()).to(opening.dtype)

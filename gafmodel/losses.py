@@ -9,6 +9,11 @@ Gaussian a few pixels from where it belongs, which widens the basin of the geome
 from scratch. LPIPS needs torchvision's ImageNet VGG16 weights in the local torch cache
 (``$TORCH_HOME/hub/checkpoints/vgg16-397923af.pth``, usually ``~/.cache/torch/...``); nothing is ever
 downloaded. Without them :func:`load_lpips` warns once and the loss is MSE only.
+
+Motion supervision (not in the paper; all weights 0 by default, i.e. the paper's loss): the gripper
+flow, gripper depth and gripper-masked future terms of :mod:`gafmodel.motion_supervision`, added with
+``gripper_flow_weight``, ``gripper_depth_weight`` and ``gripper_future_weight`` when a
+:class:`~gafmodel.motion_supervision.GripperTargets` is passed.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+
+from gafmodel.motion_supervision import GripperTargets, gripper_depth_loss, gripper_flow_loss, masked_mse
 
 VGG16_FILE = "vgg16-397923af.pth"
 _WARNED: set[str] = set()
@@ -110,7 +117,9 @@ class GafLoss(nn.Module):
 
     Time axis: t, t + dt. Returns ``loss`` (to backpropagate) and its parts ``mse_now`` (with a
     ``pyramid``: the sum over its levels),
-    ``mse_future``, ``lpips_now``, ``lpips_future`` (absent without LPIPS) and ``far``, detached.
+    ``mse_future``, ``lpips_now``, ``lpips_future`` (absent without LPIPS) and ``far``, detached; with
+    gripper targets also ``gripper_flow`` (m), ``gripper_depth`` (m) and ``gripper_future`` (MSE), each
+    computed (and reported) only when its weight is positive.
 
     Args:
         lpips_weight: lambda (paper 0.05); 0 disables LPIPS.
@@ -119,6 +128,8 @@ class GafLoss(nn.Module):
         future_weight: weight of the t + dt terms (paper 1).
         pyramid: box-filter sizes (px) at which the MSE is taken and summed; ``(1,)`` is the plain MSE
             (paper). Every size must divide the image size.
+        gripper_flow_weight, gripper_depth_weight, gripper_future_weight: weights of the motion
+            supervision terms (see the module docstring); 0 leaves the paper's loss.
     """
 
     def __init__(
@@ -128,6 +139,9 @@ class GafLoss(nn.Module):
         far_threshold: float = 8.0,
         future_weight: float = 1.0,
         pyramid: tuple[int, ...] = (1,),
+        gripper_flow_weight: float = 0.0,
+        gripper_depth_weight: float = 0.0,
+        gripper_future_weight: float = 0.0,
     ) -> None:
         super().__init__()
         self.lpips_weight = lpips_weight
@@ -141,12 +155,33 @@ class GafLoss(nn.Module):
         self.pyramid = tuple(int(s) for s in pyramid)
         if not self.pyramid or any(s < 1 for s in self.pyramid):
             raise ValueError(f"pyramid must list box sizes >= 1, got {pyramid}")
+        self.gripper_weights = {
+            "gripper_flow": float(gripper_flow_weight),
+            "gripper_depth": float(gripper_depth_weight),
+            "gripper_future": float(gripper_future_weight),
+        }
+        bad = {k: w for k, w in self.gripper_weights.items() if not w >= 0}
+        if bad:
+            raise ValueError(f"gripper loss weights must be >= 0, got {bad}")
+
+    @property
+    def uses_gripper(self) -> bool:
+        """Whether any motion-supervision term is on (then :meth:`forward` needs ``gripper``)."""
+        return any(w > 0 for w in self.gripper_weights.values())
 
     @property
     def uses_lpips(self) -> bool:
         return self.lpips is not None and self.lpips_weight > 0
 
-    def forward(self, rendered: Tensor, targets: Tensor, means: Tensor) -> dict[str, Tensor]:
+    def forward(
+        self,
+        rendered: Tensor,
+        targets: Tensor,
+        means: Tensor,
+        delta_means: Tensor | None = None,
+        gripper: GripperTargets | None = None,
+    ) -> dict[str, Tensor]:
+        """``delta_means (B, N, 3)`` and ``gripper`` are needed when a gripper weight is positive."""
         if rendered.shape != targets.shape or rendered.dim() != 6 or rendered.shape[1] != 2:
             raise ValueError(f"rendered and targets must both be (B, 2, M, 3, H, W), got "
                              f"{tuple(rendered.shape)} and {tuple(targets.shape)}")  # fmt: skip
@@ -166,5 +201,21 @@ class GafLoss(nn.Module):
                 out[f"lpips_{when}"] = lp.detach()
         far = far_centre_regulariser(means, self.far_threshold)
         out["far"] = far.detach()
-        out["loss"] = total + far
+        total = total + far
+        if self.uses_gripper:
+            if gripper is None or delta_means is None:
+                raise ValueError("gripper loss weights are set: pass delta_means and gripper (GripperTargets)")
+            terms: dict[str, Tensor] = {}
+            if self.gripper_weights["gripper_flow"] > 0:
+                terms["gripper_flow"] = gripper_flow_loss(means, delta_means, gripper)
+            if self.gripper_weights["gripper_depth"] > 0:
+                terms["gripper_depth"] = gripper_depth_loss(means, gripper)
+            if self.gripper_weights["gripper_future"] > 0:
+                if gripper.future_masks is None:
+                    raise ValueError("gripper_future_weight > 0 needs GripperTargets.future_masks")
+                terms["gripper_future"] = masked_mse(rendered[:, 1], targets[:, 1], gripper.future_masks)
+            for k, v in terms.items():
+                total = total + self.gripper_weights[k] * v
+                out[k] = v.detach()
+        out["loss"] = total
         return out

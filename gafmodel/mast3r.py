@@ -1,8 +1,11 @@
 """Load a MASt3R checkpoint into a :class:`~gafmodel.world_model.GaussianActionField` (the paper's init).
 
 The file is ``MASt3R_ViTLarge_BaseDecoder_512_catmlpdpt_metric.pth``; ``torch.load`` gives
-``{"model": state_dict, "args": argparse.Namespace}``. It pickles Python objects, so it loads only with
-``weights_only=False``, which we use only when the caller says it trusts the file (``trust=True``).
+``{"model": state_dict, "args": argparse.Namespace}``. It is read with ``torch.load(weights_only=True)``
+and ``argparse.Namespace`` allowed (a plain attribute bag: rebuilding one runs no code from the file).
+A file that pickles any other object is refused unless the caller passes
+``allow_pickle_code_execution=True``, which reads it with ``weights_only=False``: unpickling then runs
+whatever code the file holds, so pass it only for a file from a source you trust.
 
 Key mapping (MASt3R -> GAF):
 
@@ -19,6 +22,7 @@ Key mapping (MASt3R -> GAF):
 
 from __future__ import annotations
 
+import argparse
 import pickle
 import re
 from dataclasses import dataclass, field
@@ -27,7 +31,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from gafdata.errors import GafDataError, MissingWeightsError
+from gafdata.errors import GafDataError, MissingWeightsError, one_line
 
 MAST3R_FILE = "MASt3R_ViTLarge_BaseDecoder_512_catmlpdpt_metric.pth"
 MAST3R_URL = f"https://download.europe.naverlabs.com/ComputerVision/MASt3R/{MAST3R_FILE}"
@@ -67,11 +71,13 @@ class Mast3rLoadReport:
         )
 
 
-def read_checkpoint(path: str | Path, trust: bool = True) -> dict[str, Tensor]:
+def read_checkpoint(path: str | Path, allow_pickle_code_execution: bool = False) -> dict[str, Tensor]:
     """The state dict inside a MASt3R checkpoint (``{"model": ...}`` or a bare state dict).
 
-    ``trust=True`` allows ``weights_only=False`` (arbitrary pickled objects: only for files you trust);
-    ``trust=False`` loads with ``weights_only=True`` and raises :class:`CheckpointError` if that fails.
+    By default the file is read with ``torch.load(weights_only=True)`` (tensors, containers and
+    ``argparse.Namespace`` only; nothing in the file can run) and a file that pickles other objects
+    raises :class:`CheckpointError` naming the flag. ``allow_pickle_code_execution=True`` reads it with
+    ``weights_only=False``, which executes any code the file carries: only for files you trust.
     """
     p = Path(path)
     if not p.is_file():
@@ -80,13 +86,19 @@ def read_checkpoint(path: str | Path, trust: bool = True) -> dict[str, Tensor]:
             "(or the MASt3R GitHub README) on a machine with internet, copy it here and pass its path"
         )
     try:
-        obj = torch.load(p, map_location="cpu", weights_only=not trust)
+        if allow_pickle_code_execution:  # the caller accepted that the file's pickle may run code
+            obj = torch.load(p, map_location="cpu", weights_only=False)
+        else:
+            with torch.serialization.safe_globals([argparse.Namespace]):
+                obj = torch.load(p, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        if trust:
-            raise CheckpointError(f"{p}: not a readable torch checkpoint ({exc})") from exc
+        pickled = re.search(r"Unsupported global: GLOBAL (\S+)", str(exc))
+        if allow_pickle_code_execution or not pickled:
+            raise CheckpointError(f"{p}: not a readable torch checkpoint ({one_line(str(exc))[:200]})") from exc
         raise CheckpointError(
-            f"{p}: cannot be loaded with weights_only=True (it pickles Python objects, e.g. the training "
-            "args); pass trust=True only if you trust where the file came from"
+            f"{p}: pickles the Python object {pickled.group(1)}, which only torch.load(weights_only=False) "
+            "reads, and that runs any code inside the file; pass allow_pickle_code_execution=True only if "
+            "you trust where the file came from"
         ) from exc
     except (RuntimeError, EOFError, OSError) as exc:
         raise CheckpointError(f"{p}: not a readable torch checkpoint ({str(exc).splitlines()[0]})") from exc
@@ -115,14 +127,18 @@ def map_mast3r_key(key: str, separate_view_heads: bool) -> tuple[str | None, str
     return None, "no counterpart in GAF"
 
 
-def load_mast3r(model: nn.Module, path: str | Path, trust: bool = True) -> Mast3rLoadReport:
+def load_mast3r(
+    model: nn.Module, path: str | Path, allow_pickle_code_execution: bool = False
+) -> Mast3rLoadReport:
     """Load MASt3R weights into ``model`` (a GaussianActionField, normally the ``large`` preset).
 
     Returns a :class:`Mast3rLoadReport`. Raises :class:`~gafdata.errors.MissingWeightsError` when the
-    file is absent (saying where to get it) and :class:`CheckpointError` when it cannot be read.
-    Tensors whose shapes do not match the model are skipped (and reported), never forced.
+    file is absent (saying where to get it) and :class:`CheckpointError` when it cannot be read, or
+    when it pickles objects that only an unsafe load reads (see :func:`read_checkpoint` for
+    ``allow_pickle_code_execution``). Tensors whose shapes do not match the model are skipped (and
+    reported), never forced.
     """
-    ckpt = read_checkpoint(path, trust=trust)
+    ckpt = read_checkpoint(path, allow_pickle_code_execution=allow_pickle_code_execution)
     separate = bool(getattr(getattr(model, "config", None), "separate_view_heads", False))
     target = model.state_dict()
     report = Mast3rLoadReport()

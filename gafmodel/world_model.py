@@ -283,7 +283,8 @@ class PairBatch:
     Shapes (B batch, V input views, M target views): ``inputs (B, V, 3, H, W)``, ``K_inputs (B, V, 3, 3)``,
     ``T_cam_from_world_inputs (B, V, 4, 4)`` (at t), ``masks_inputs (B, V, H, W)`` or None (gripper);
     ``targets (B, 2, M, 3, H, W)`` at t and t + dt, ``K_targets (B, 2, M, 3, 3)``,
-    ``T_cam_from_world_targets (B, 2, M, 4, 4)``; ``input_names``, ``target_names``.
+    ``T_cam_from_world_targets (B, 2, M, 4, 4)``; ``input_names``, ``target_names``; ``state (B, 2, 8)``
+    (end-effector position m, quaternion x, y, z, w, opening, at t and t + dt) or None.
     """
 
     inputs: Tensor
@@ -295,6 +296,7 @@ class PairBatch:
     masks_inputs: Tensor | None
     input_names: list[str]
     target_names: list[str]
+    state: Tensor | None = None
 
     def to(self, device: torch.device | str) -> PairBatch:
         return dataclasses.replace(
@@ -342,6 +344,7 @@ def split_pair(
     ti = [names.index(c) for c in target_cameras]
     images, K, T = b(images).float(), b(sample["K"]).float(), b(sample["T_cam_from_world"]).float()
     masks = sample.get("masks")
+    state = sample.get("state")
     return PairBatch(
         inputs=images[:, 0, ii],
         K_inputs=K[:, 0, ii],
@@ -352,6 +355,7 @@ def split_pair(
         masks_inputs=None if masks is None else b(masks)[:, 0, ii].bool(),
         input_names=list(input_cameras),
         target_names=list(target_cameras),
+        state=None if state is None else b(state).float(),
     )
 
 

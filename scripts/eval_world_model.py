@@ -11,7 +11,10 @@ compatible), LPIPS (only when the VGG16 weights are on disk) for current and fut
 "static" future baseline (current Gaussians rendered at t + dt, i.e. a zero motion head); and the init
 action's error against the recorded end-effector motion (gripper masks of the input views, weighted
 Kabsch). ``--checkpoint`` evaluates a saved model without training. Writes ``--out/metrics.json`` and
-``--out/model.pt``.
+``--out/model.pt``; ``--save-policy DIR`` also writes the model as a world-model-stage GAF policy
+checkpoint (``config.json``, ``model.safetensors`` and LeRobot's processor files), for
+``lerobot-train --policy.stage=refiner --policy.world_model_path=DIR``, ``lerobot-eval --policy.path=DIR``
+(the init-action arm) and ``scripts/eval_chunks.py``.
 """
 
 from __future__ import annotations
@@ -29,7 +32,15 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from overfit_world_model import add_start_arguments, make_model, make_optimizer, start_plane_height, train_step
+from overfit_world_model import (
+    add_loss_arguments,
+    add_start_arguments,
+    gripper_loss_weights,
+    make_model,
+    make_optimizer,
+    start_plane_height,
+    train_step,
+)
 
 from gafmodel.config import GafModelConfig
 from gafmodel.evaluation import as_float, evaluate_pairs, save_picture
@@ -85,14 +96,19 @@ def train(
     supervise_inputs: bool = False,
     backbone_lr_scale: float = 1.0,
     pyramid: Sequence[int] = (1,),
+    gripper_weights: dict[str, float] | None = None,
 ) -> list[dict[str, float]]:
     """Adam (backbone at ``backbone_lr_scale`` x lr; schedule of ``overfit_world_model.make_optimizer``),
     random pairs per step, MSE summed over the ``pyramid`` box sizes.
 
     The first ``coarse_fraction`` of the steps render at half resolution; ``supervise_inputs`` adds the
-    input cameras to the targets (metrics are still computed on the other cameras only).
+    input cameras to the targets (metrics are still computed on the other cameras only);
+    ``gripper_weights``: ``GafLoss``'s motion-supervision weights (None: the paper's loss).
     """
-    loss_fn = GafLoss(lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None, pyramid=tuple(pyramid))
+    loss_fn = GafLoss(
+        lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None, pyramid=tuple(pyramid),
+        **(gripper_weights or {}),
+    )  # fmt: skip
     opt, sched = make_optimizer(model, lr, backbone_lr_scale, steps)
     gen = torch.Generator().manual_seed(seed)
     t0 = time.perf_counter()
@@ -107,12 +123,69 @@ def train(
         sched.step()
         elapsed = time.perf_counter() - t0
         if step % log_every == 0 or step == steps:
-            print(f"{step:6d} {elapsed:7.1f} {out['loss']:9.5f} {out['mse_now']:9.5f} {out['mse_future']:10.5f}")
+            extra = " ".join(
+                f"{k}={out[k]:.4f}" for k in ("gripper_flow", "gripper_depth", "gripper_future") if k in out
+            )
+            print(f"{step:6d} {elapsed:7.1f} {out['loss']:9.5f} {out['mse_now']:9.5f} "
+                  f"{out['mse_future']:10.5f} {extra}")  # fmt: skip
             curve.append({"step": step, "time_s": round(elapsed, 1), **out})
         if time_budget is not None and elapsed > time_budget:
             print(f"time budget of {time_budget:.0f} s reached at step {step}")
             break
     return curve
+
+
+def paired_ratio(
+    rows: Sequence[dict[str, Any]], num: str, den: str, n_boot: int = 2000, seed: int = 0
+) -> dict[str, Any] | None:
+    """``mean(num) / mean(den)`` over the pairs that have both, with a 95 % bootstrap interval that
+    resamples whole episodes (pairs of one episode are not independent)."""
+    ok = [r for r in rows if r.get(num) is not None and r.get(den) is not None]
+    if not ok:
+        return None
+    eps = sorted({r["episode"] for r in ok})
+    by_ep = {e: ([r[num] for r in ok if r["episode"] == e], [r[den] for r in ok if r["episode"] == e])
+             for e in eps}  # fmt: skip
+    rng = np.random.default_rng(seed)
+    ratios = []
+    for _ in range(n_boot):
+        pick = rng.integers(0, len(eps), len(eps))
+        a = sum(sum(by_ep[eps[i]][0]) for i in pick)
+        b = sum(sum(by_ep[eps[i]][1]) for i in pick)
+        ratios.append(a / b if b > 0 else float("nan"))
+    lo, hi = np.nanpercentile(ratios, [2.5, 97.5])
+    ratio = sum(r[num] for r in ok) / max(sum(r[den] for r in ok), 1e-12)
+    return {"ratio": float(ratio), "ci95": [float(lo), float(hi)], "n": len(ok), "episodes": len(eps)}
+
+
+def save_policy(model: GaussianActionField, dataset: str | Path, out_dir: str | Path, **config: Any) -> Path:
+    """Write ``model`` as a world-model-stage GAF policy checkpoint for ``dataset``'s features.
+
+    ``config``: further :class:`GafConfig` fields (e.g. ``model_size``, ``dt_frames``, the loss settings
+    it was trained with, for the record). The policy's GAF must have ``model``'s architecture.
+    """
+    from lerobot.configs.types import FeatureType
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+    from lerobot_policy_gaf import GafConfig, GafPolicy, make_gaf_pre_post_processors
+
+    info = json.loads((Path(dataset) / "meta" / "info.json").read_text())
+    feats = dataset_to_policy_features(info["features"])
+    outputs = {k: f for k, f in feats.items() if f.type is FeatureType.ACTION}
+    inputs = {k: f for k, f in feats.items() if k not in outputs}
+    names = list(info["features"]["observation.calibration"]["names"])
+    cfg = GafConfig(
+        stage="world_model", input_features=inputs, output_features=outputs, calibration_names=names,
+        device="cpu", **config,
+    )  # fmt: skip
+    policy = GafPolicy(cfg)
+    assert policy.gaf is not None
+    policy.gaf.load_state_dict(model.state_dict(), strict=True)
+    out = Path(out_dir)
+    policy.save_pretrained(out)
+    pre, post = make_gaf_pre_post_processors(cfg, dataset_stats=None)
+    pre.save_pretrained(out)
+    post.save_pretrained(out)
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -123,6 +196,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--lr", type=float, default=1e-3, help="heads' learning rate")
     ap.add_argument("--batch-size", type=int, default=1)
     add_start_arguments(ap)
+    add_loss_arguments(ap)
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     ap.add_argument("--lpips-weight", type=float, default=0.05)
     ap.add_argument("--preset", default="tiny", choices=["tiny", "base", "large"])
@@ -130,6 +204,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--max-val-pairs", type=int, default=None, help="evaluate at most this many held-out pairs")
     ap.add_argument("--checkpoint", default=None, help="evaluate this saved model instead of training")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--save-policy", default=None, help="also write a world-model-stage GAF policy checkpoint here")
     ap.add_argument("--out", default="eval_out")
     args = ap.parse_args(argv)
     if args.threads:
@@ -168,15 +243,23 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         curve = train(
             model, train_samples, names, args.steps, args.lr, args.batch_size, args.views_per_step,
             args.lpips_weight, args.time_budget, args.seed, backbone_lr_scale=args.backbone_lr_scale,
-            pyramid=args.pyramid,
+            pyramid=args.pyramid, gripper_weights=gripper_loss_weights(args),
         )  # fmt: skip
         torch.save({"config": model.config.to_dict(), "state_dict": model.state_dict()}, out / "model.pt")
+    if args.save_policy:
+        path = save_policy(
+            model, args.dataset, args.save_policy, model_size=args.preset,
+            lpips_weight=args.lpips_weight, loss_pyramid=list(args.pyramid),
+            prior_plane_height=start_plane_height(args),
+            motion_supervision=not args.paper_loss, loss_gripper_flow=args.gripper_flow,
+            loss_gripper_depth=args.gripper_depth, loss_gripper_future=args.gripper_future,
+        )  # fmt: skip
+        print(f"wrote the world-model policy checkpoint {path}")
     lpips_net = load_lpips()
     val_samples = cache_pairs(pairs, val_idx)
     mean, rows, first = evaluate_pairs(model, val_samples, names, lpips_net)
     result = {"dataset": str(args.dataset), "train_pairs": len(train_idx), "val_pairs": len(val_idx),
               "args": vars(args), "mean": mean, "pairs": rows, "curve": curve}  # fmt: skip
-    (out / "metrics.json").write_text(json.dumps(result, indent=1))
     if first is not None:
         save_picture(out / "heldout.png", *first)
 
@@ -188,12 +271,22 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
           f"(static baseline {f('psnr_future_static')} dB); SSIM now {f('ssim_now', '{:.3f}')}, "
           f"future {f('ssim_future', '{:.3f}')}; LPIPS now {f('lpips_now', '{:.3f}')}, "
           f"future {f('lpips_future', '{:.3f}')}")  # fmt: skip
+    print(f"gripper region at t+dt: PSNR {f('psnr_future_gripper')} dB against "
+          f"{f('psnr_future_gripper_static')} dB for the static copy")  # fmt: skip
     print(
-        f"init action vs recorded EE motion ({f('ee_motion_mm', '{:.1f}')} mm mean): "
-        f"{f('init_action_trans_mm', '{:.1f}')} mm, {f('init_action_rot_deg', '{:.2f}')} deg"
+        f"init action vs recorded EE motion: {f('init_action_trans_mm', '{:.1f}')} mm, "
+        f"{f('init_action_rot_deg', '{:.2f}')} deg; hold still {f('ee_motion_mm', '{:.1f}')} mm, "
+        f"{f('hold_still_rot_deg', '{:.2f}')} deg"
     )
+    ratio = paired_ratio(rows, "init_action_trans_mm", "ee_motion_mm")
+    if ratio is not None:
+        lo, hi = ratio["ci95"]
+        print(f"init action / hold still translation error: {ratio['ratio']:.3f} "
+              f"(95 % bootstrap CI over episodes {lo:.3f}-{hi:.3f}, n={ratio['n']} pairs)")  # fmt: skip
+        result["init_action_over_hold_still"] = ratio
     for name, v in mean["psnr_per_camera"].items():  # type: ignore[union-attr]
         print(f"  {name:>12}: PSNR now {v['now']:.2f} dB, future {v['future']:.2f} dB")
+    (out / "metrics.json").write_text(json.dumps(result, indent=1))
     print(f"wrote {out / 'metrics.json'}")
     return result
 

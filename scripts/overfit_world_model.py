@@ -41,6 +41,7 @@ from gafmodel.config import GafModelConfig
 from gafmodel.evaluation import WHITE, save_picture
 from gafmodel.losses import GafLoss
 from gafmodel.metrics import pair_metrics
+from gafmodel.motion_supervision import pair_gripper_targets
 from gafmodel.world_model import (
     DEFAULT_INPUT_CAMERAS,
     GaussianActionField,
@@ -182,7 +183,10 @@ def train_step(
     sub = _subset(batch, idx, render_scale)
     g = model(sub.inputs, sub.K_inputs)
     rendered, _ = render_targets(g, sub, background=background)
-    out = loss_fn(rendered, sub.targets, g.means)
+    gripper = None
+    if loss_fn.uses_gripper:  # motion supervision: targets from the states at t and t + dt
+        gripper = pair_gripper_targets(sub, future_masks=loss_fn.gripper_weights["gripper_future"] > 0)
+    out = loss_fn(rendered, sub.targets, g.means, g.delta_means, gripper)
     optimizer.zero_grad(set_to_none=True)
     out["loss"].backward()
     torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -291,6 +295,31 @@ def add_start_arguments(ap: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+#: Default weights of the motion supervision (gripper flow, gripper depth, gripper future) in the
+#: scripts; ``--paper-loss`` sets all three to 0 (the paper's photometric loss).
+GRIPPER_WEIGHTS = (1.0, 0.1, 1.0)
+
+
+def add_loss_arguments(ap: argparse.ArgumentParser) -> None:
+    """The motion-supervision options (see :mod:`gafmodel.motion_supervision`)."""
+    f, d, u = GRIPPER_WEIGHTS
+    ap.add_argument("--gripper-flow", type=float, default=f, help=f"gripper flow weight (default {f})")
+    ap.add_argument("--gripper-depth", type=float, default=d, help=f"gripper depth weight (default {d})")
+    ap.add_argument("--gripper-future", type=float, default=u, help=f"gripper-masked future MSE weight (default {u})")
+    ap.add_argument("--paper-loss", action="store_true", help="no motion supervision: the paper's loss only")
+
+
+def gripper_loss_weights(args: argparse.Namespace) -> dict[str, float]:
+    """``GafLoss`` keyword arguments of :func:`add_loss_arguments`' options."""
+    if args.paper_loss:
+        return {"gripper_flow_weight": 0.0, "gripper_depth_weight": 0.0, "gripper_future_weight": 0.0}
+    return {
+        "gripper_flow_weight": args.gripper_flow,
+        "gripper_depth_weight": args.gripper_depth,
+        "gripper_future_weight": args.gripper_future,
+    }
+
+
 def start_plane_height(args: argparse.Namespace) -> float | None:
     """The table plane z (m) of the start from :func:`add_start_arguments`' options, None for none."""
     return None if args.no_plane else args.plane_height
@@ -327,6 +356,7 @@ def overfit(
     init_scale: float | None = 0.005,
     pyramid: Sequence[int] = (1, 2, 4, 8),
     scale_max_px: float | None = None,
+    gripper_weights: dict[str, float] | None = None,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Overfit one pair; returns ``{"history": [...], "final": metrics, "rendered", "batch", "model"}``.
@@ -339,6 +369,7 @@ def overfit(
     one pair MSE is the target. ``supervise_inputs`` adds the input cameras (at t and t + dt) to the
     targets; the reported ``psnr_now``/``psnr_future`` are over the other (novel) cameras only.
     ``scene_priors`` / ``plane_height``: the starting geometry (see :func:`make_model`).
+    ``gripper_weights``: ``GafLoss``'s motion-supervision weights (None: the paper's loss).
     Evaluation always renders every target at full resolution.
     """
     targets = list(camera_names) if supervise_inputs else None
@@ -351,7 +382,10 @@ def overfit(
         init_scale=init_scale,
         scale_max_px=scale_max_px,
     )
-    loss_fn = GafLoss(lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None, pyramid=tuple(pyramid))
+    loss_fn = GafLoss(
+        lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None, pyramid=tuple(pyramid),
+        **(gripper_weights or {}),
+    )  # fmt: skip
     optimizer, sched = make_optimizer(model, lr, backbone_lr_scale, steps)
     gen = torch.Generator().manual_seed(seed)
     history: list[dict[str, Any]] = []
@@ -405,6 +439,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--preset", default="tiny", choices=["tiny", "base", "large"])
     add_start_arguments(ap)
+    add_loss_arguments(ap)
     ap.add_argument("--input-targets", action="store_true", help="supervise the input cameras too")
     ap.add_argument("--eval-every", type=int, default=50)
     ap.add_argument("--time-budget", type=float, default=None, help="stop after this many seconds")
@@ -427,6 +462,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         supervise_inputs=args.input_targets, backbone_lr_scale=args.backbone_lr_scale,
         plane_height=start_plane_height(args), pyramid=args.pyramid,
         scale_max_px=args.scale_max_px,
+        gripper_weights=gripper_loss_weights(args) if "state" in sample else None,  # synthetic: no state
     )  # fmt: skip
     out = Path(args.out)
     png = save_picture(out / "overfit.png", res["batch"], res["rendered"])

@@ -121,6 +121,8 @@ class HubServer:
         self.lfs: dict[str, bytes] = {}
         self.requests: list[tuple[str, str, bool]] = []
         self._failures: list[_Failure] = []
+        self._stalls: list[tuple[str, re.Pattern[str], float]] = []
+        self._released = threading.Event()  # set on stop: stalled handlers return
         self._lock = threading.RLock()
         self._httpd = ThreadingHTTPServer(("127.0.0.1", 0), _make_handler(self))
         self._httpd.daemon_threads = True
@@ -138,6 +140,7 @@ class HubServer:
         return self
 
     def stop(self) -> None:
+        self._released.set()
         self._httpd.shutdown()
         self._httpd.server_close()
 
@@ -153,6 +156,16 @@ class HubServer:
         the server reads half of the request body, then closes the connection without an answer."""
         with self._lock:
             self._failures.append(_Failure(method.upper(), re.compile(path_regex), times))
+
+    def stall(self, method: str, path_regex: str, seconds: float) -> None:
+        """Make every request ``method`` whose path matches ``path_regex`` hang for ``seconds`` (or until
+        the server stops) before it is read or answered: a Hub that accepts and then goes silent."""
+        with self._lock:
+            self._stalls.append((method.upper(), re.compile(path_regex), float(seconds)))
+
+    def _stall_for(self, method: str, path: str) -> float:
+        with self._lock:
+            return max((s for m, pat, s in self._stalls if m == method and pat.search(path)), default=0.0)
 
     def _should_fail(self, method: str, path: str) -> bool:
         with self._lock:
@@ -258,6 +271,10 @@ def _make_handler(hub: HubServer) -> type[BaseHTTPRequestHandler]:
             path, query = unquote(split.path), parse_qs(split.query)
             with hub._lock:
                 hub.requests.append((method, path, bool(self.headers.get("Authorization"))))
+            stall = hub._stall_for(method, path)
+            if stall and hub._released.wait(stall):
+                self.close_connection = True
+                return
             fail = hub._should_fail(method, path)
             try:
                 body = self._body(fail) if method in ("POST", "PUT", "DELETE") else b""

@@ -69,6 +69,10 @@ class Scene:
     depth: dict[str, str] = field(default_factory=dict)  # camera -> "raw" (16UC1) or "compressedDepth"
     ee_pose: str | None = None  # "pose" (PoseStamped on /ee_pose) or "transform" (TransformStamped)
     ee_pose_frame: str = "base_link"  # header.frame_id of the PoseStamped (its values stay base-relative)
+    tf: bool = True  # False: no /tf nor /tf_static at all (poses come from the mapping or pose topics)
+    #: camera -> message type of its own pose topic ``/<camera>/pose`` (``T_world_from_cam`` in ``world``,
+    #: at ``tf_hz``): "pose" (PoseStamped), "transform" (TransformStamped) or "odometry" (nav_msgs/Odometry)
+    camera_pose: dict[str, str] = field(default_factory=dict)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -166,25 +170,23 @@ class Scene:
             ("ee_link", "wrist_cam", self.T_ee_from_wrist),
         ]
         statics += [("world", f"{c}_cam", self.T_world_from_static[c]) for c in ("front", "side")]
-        ev.append(
-            (
-                self.t_start,
-                "/tf_static",
-                "tf2_msgs/msg/TFMessage",
-                {"transforms": [_tfs(p, c, T, 0) for p, c, T in statics]},
-            )
-        )
-        period = int(1e9 / self.tf_hz)
-        for t in range(self.t_start, self.t_end, period):
-            T = self.T_base_from_ee(t)
+        if self.tf:
             ev.append(
                 (
-                    t + 1000,
-                    "/tf",
+                    self.t_start,
+                    "/tf_static",
                     "tf2_msgs/msg/TFMessage",
-                    {"transforms": [_tfs("base_link", "ee_link", T, t)]},
+                    {"transforms": [_tfs(p, c, T, 0) for p, c, T in statics]},
                 )
             )
+        period = int(1e9 / self.tf_hz)
+        for cam, kind in self.camera_pose.items():
+            for t in range(self.t_start, self.t_end, period):
+                T_world_from_cam = invert_transform(self.T_cam_from_world(cam, t))
+                ev.append((t + 1200, f"/{cam}/pose", *_pose_message(kind, T_world_from_cam, t)))
+        for t in range(self.t_start, self.t_end, period) if self.tf else ():
+            tfs = {"transforms": [_tfs("base_link", "ee_link", self.T_base_from_ee(t), t)]}
+            ev.append((t + 1000, "/tf", "tf2_msgs/msg/TFMessage", tfs))
         if self.ee_pose is not None:
             for t in range(self.t_start, self.t_end, period):
                 if self.ee_pose == "pose":
@@ -362,6 +364,23 @@ def check_plan(scene: Scene, plan: Any, atol: float = 1e-5) -> list[list[int]]:
         assert all(abs(g - (40 + 80 * i)) <= 3 for i, g in enumerate(greens)), greens
         sets.append([round(r) for r in reds])
     return sets
+
+
+def _pose_message(kind: str, T_world_from_child: np.ndarray, t: int) -> tuple[str, dict[str, Any]]:
+    """``(type, fields)`` of a pose of ``T_world_from_child`` stamped ``t`` in frame ``world``."""
+    if kind == "transform":
+        return "geometry_msgs/msg/TransformStamped", _tfs("world", "camera", T_world_from_child, t)
+    pos, quat = matrix_to_pose(T_world_from_child)
+    pose = {
+        "position": dict(zip("xyz", map(float, pos), strict=True)),
+        "orientation": dict(zip("xyzw", map(float, quat), strict=True)),
+    }
+    header = {"stamp": _time(t), "frame_id": "world"}
+    if kind == "pose":
+        return "geometry_msgs/msg/PoseStamped", {"header": header, "pose": pose}
+    if kind == "odometry":
+        return "nav_msgs/msg/Odometry", {"header": header, "child_frame_id": "camera", "pose": {"pose": pose}}
+    raise ValueError(f"camera pose kind {kind!r}: 'pose', 'transform' or 'odometry'")
 
 
 def _time(ns: int) -> dict[str, int]:

@@ -37,9 +37,11 @@ def test_info_json(capsys, tiny_png_dataset):
     d = json.loads(out)
     assert {"episodes", "frames", "pairs", "fps", "dt_frames", "cameras"} <= set(d)
     assert (d["episodes"], d["frames"], d["pairs"], d["fps"], d["dt_frames"]) == (3, 27, 6, 10, 8)
+    lens = {"distortion_model": "none", "distortion_coeffs": [], "undistorted": False}
+    lens["distortion"] = {"model": "none", "coeffs": [], "undistorted": False}
     assert d["cameras"] == [
-        {"name": "left", "role": "static", "width": 32, "height": 24},
-        {"name": "wrist", "role": "wrist", "width": 32, "height": 24},
+        {"name": "left", "role": "static", "width": 32, "height": 24, **lens},
+        {"name": "wrist", "role": "wrist", "width": 32, "height": 24, **lens},
     ]
     code, out, _ = run_cli(capsys, "info", tiny_png_dataset)
     assert code == 0 and "pairs 6" in out

@@ -189,6 +189,81 @@ def test_env_truncates_at_the_step_limit():
         env.close()
 
 
+def _in_box(p_world: np.ndarray, slack_m: float) -> bool:
+    from lerobot_env_gaf.env import WORKSPACE_HIGH_M, WORKSPACE_LOW_M
+
+    low, high = np.array(WORKSPACE_LOW_M) - slack_m, np.array(WORKSPACE_HIGH_M) + slack_m
+    return bool(np.all(p_world >= low) and np.all(p_world <= high))
+
+
+@pytest.mark.parametrize("far", [(10.0, 0.0, 0.3), (0.4, -10.0, 0.3), (0.4, 0.0, 10.0), (0.4, 0.0, -10.0)])
+def test_an_action_far_outside_the_workspace_is_clipped_and_counted(tmp_path, far):
+    log = tmp_path / "clipped.jsonl"
+    env = lerobot_env_gaf.make_env(
+        "push_button", max_episode_steps=20, cameras="wrist", observation_width=32, observation_height=32,
+        n_novel=0, clip_log=str(log),
+    )  # fmt: skip
+    try:
+        obs, info = env.reset(seed=3)
+        assert info["clipped_steps"] == 0
+        act = obs["agent_pos"].copy()
+        act[:3] = far  # 10 m outside the box along one axis
+        for k in range(12):
+            obs, _, _, _, info = env.step(act)
+            assert info["clipped"] and info["clipped_steps"] == k + 1
+        # 12 steps (1.2 s) towards the clipped target: the TCP stays in the box (1 cm slack for tracking).
+        assert _in_box(obs["agent_pos"][:3].astype(np.float64), 0.01), obs["agent_pos"][:3]
+        obs, _, _, _, info = env.step(obs["agent_pos"])  # inside the box: not clipped, count kept
+        assert not info["clipped"] and info["clipped_steps"] == 12
+        hold = obs["agent_pos"].copy()
+        hold[7] = 1.5  # a gripper opening above 1 is clipped too
+        _, _, _, _, info = env.step(hold)
+        assert info["clipped"] and info["clipped_steps"] == 13
+        _, info = env.reset(seed=4)
+        assert info["clipped_steps"] == 0
+    finally:
+        env.close()
+    recs = [json.loads(line) for line in log.read_text().splitlines()]
+    assert recs == [{"task": "push_button", "seed": 3, "steps": 14, "clipped_steps": 13}]
+
+
+def test_clip_action_keeps_in_box_actions_and_normalises_the_quaternion():
+    env = lerobot_env_gaf.make_env("push_button", max_episode_steps=2, cameras="wrist",
+                                   observation_width=32, observation_height=32, n_novel=0)  # fmt: skip
+    try:
+        obs, _ = env.reset(seed=0)
+        inner = env.unwrapped
+        a = obs["agent_pos"].astype(np.float64)
+        a[3:7] *= 3.0
+        out, clipped = inner.clip_action(a)
+        assert not clipped
+        np.testing.assert_allclose(out[:3], a[:3])
+        np.testing.assert_allclose(np.linalg.norm(out[3:7]), 1.0)
+        low, high = inner.action_space.low, inner.action_space.high
+        out, clipped = inner.clip_action(np.array([-5, 5, 5, 0, 0, 0, 0, -1.0]))
+        assert clipped and np.all(out[[0, 1, 2, 7]] == np.array([low[0], high[1], high[2], 0.0], np.float32))
+        np.testing.assert_allclose(out[3:7], obs["agent_pos"][3:7], atol=1e-6)  # zero quaternion: current one
+    finally:
+        env.close()
+
+
+def test_the_workspace_box_holds_every_expert_command_and_the_home_pose():
+    from lerobot_env_gaf.env import WORKSPACE_HIGH_M, WORKSPACE_LOW_M
+
+    from converters.pybullet.sim import TaskSim
+    from converters.pybullet.tasks import TASKS
+
+    for task in TASKS:
+        for seed in (0, 1, 2, 100_000):
+            with TaskSim(task, seed) as sim:
+                cmds = sim.expert_commands()
+                assert _in_box(sim.state()[:3], 0.0), (task, sim.state()[:3])
+            # Every commanded TCP position lies at least 1 cm inside every face of the box.
+            margin = np.minimum(cmds[:, :3] - np.array(WORKSPACE_LOW_M), np.array(WORKSPACE_HIGH_M) - cmds[:, :3])
+            assert margin.min() >= 0.01, (task, seed, margin.min(axis=0))
+            assert np.all((cmds[:, 7] >= 0) & (cmds[:, 7] <= 1)), task
+
+
 # ── lerobot-eval with the scripted expert ────────────────────────────────
 
 
@@ -210,6 +285,7 @@ def _lerobot_eval(tmp_path: Path, task: str, n: int, seed: int) -> dict:
         "--eval.use_async_envs=false",
         f"--seed={seed}",
         f"--output_dir={out}",
+        f"--env.clip_log={out}/clipped.jsonl",
     ]
     old = sys.argv
     sys.argv = argv
@@ -230,3 +306,10 @@ def test_lerobot_eval_with_the_scripted_expert_matches_the_expert(tmp_path, task
     assert overall["n_episodes"] == n
     assert overall["pc_success"] == pytest.approx(100.0 * sum(expert) / n)
     assert overall["pc_success"] == 100.0
+    # The env's clip log reaches through lerobot-eval: one line per evaluated seed, the expert never
+    # clipped. (An env that finished first auto-resets and is stepped on, masked, until the batch ends:
+    # that extra episode has a random seed and is logged too.)
+    log = tmp_path / f"eval_{task}" / "clipped.jsonl"
+    recs = {r["seed"]: r for r in map(json.loads, log.read_text().splitlines())}
+    assert set(range(seed, seed + n)) <= set(recs)
+    assert all(recs[s]["clipped_steps"] == 0 and recs[s]["steps"] > 0 for s in range(seed, seed + n))

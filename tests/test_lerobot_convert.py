@@ -301,7 +301,10 @@ def test_pose_state_and_info_calibration_video(tmp_path, capsys):
 
 def _one_line_error(rc: int, err: str, *needles: str) -> None:
     assert rc == 1
-    lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith(("Map:", "Svt[", "[mp4"))]
+    lines = [
+        ln for ln in err.splitlines()
+        if ln.strip() and not ln.startswith(("Map:", "Svt[", "[mp4", "gafdata convert: note: "))
+    ]
     assert len(lines) == 1 and lines[0].startswith("gafdata convert: error: "), err
     for n in needles:
         assert n in lines[0], (n, lines[0])

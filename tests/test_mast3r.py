@@ -113,7 +113,7 @@ def test_load_reports_exactly_and_copies_values(tmp_path) -> None:
     path = save(tmp_path, sd)
     model = GaussianActionField(reduced_config())
     fresh = {k: v.clone() for k, v in model.state_dict().items()}
-    report = load_mast3r(model, path, trust=True)
+    report = load_mast3r(model, path)  # MASt3R's argparse.Namespace loads with weights_only=True
     state = model.state_dict()
 
     aliases = {k for k in sd if ".scratch.layer_rn." in k}
@@ -163,7 +163,7 @@ def test_shared_heads_skip_head2_and_existing_dec_blocks2_is_used(tmp_path) -> N
     sd = mast3r_state_dict(gen, with_dec_blocks2=True)
     path = save(tmp_path, sd, wrap=False)  # a bare state dict also loads with weights_only
     model = GaussianActionField(reduced_config(separate=False))
-    report = load_mast3r(model, path, trust=False)
+    report = load_mast3r(model, path)
     assert report.copied == []
     assert torch.equal(
         model.state_dict()["backbone.dec_blocks2.0.attn.qkv.weight"], sd["dec_blocks2.0.attn.qkv.weight"]
@@ -182,15 +182,40 @@ def test_shape_mismatch_is_skipped_not_forced(tmp_path) -> None:
     assert "backbone.enc_norm.weight" in report.missing
 
 
-def test_trust_switch_missing_file_and_garbage(tmp_path) -> None:
+class TrainingState:
+    """A pickled object beyond tensors and containers: only weights_only=False reads it."""
+
+    def __init__(self) -> None:
+        self.step = 3
+
+
+class RunsCode:
+    """Unpickling this opens (creates) ``marker``: the kind of code a malicious checkpoint runs."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_pickled_code_needs_the_explicit_flag_missing_file_and_garbage(tmp_path) -> None:
     gen = torch.Generator().manual_seed(3)
-    path = save(tmp_path, mast3r_state_dict(gen, with_dec_blocks2=True))  # pickles an argparse.Namespace
+    sd = mast3r_state_dict(gen, with_dec_blocks2=True)
+    path = tmp_path / "state.pth"
+    torch.save({"model": sd, "state": TrainingState()}, path)
     model = GaussianActionField(reduced_config())
-    with pytest.raises(CheckpointError, match="trust=True"):
-        load_mast3r(model, path, trust=False)
     with pytest.raises(
-        MissingWeightsError, match=rf"not found at .*nope\.pth: download {MAST3R_FILE} from https://"
+        CheckpointError, match=r"pickles the Python object .*TrainingState.*allow_pickle_code_execution=True"
     ):
+        load_mast3r(model, path)
+    assert load_mast3r(model, path, allow_pickle_code_execution=True).loaded
+    marker = tmp_path / "code-ran"
+    torch.save({"model": sd, "payload": RunsCode(str(marker))}, tmp_path / "evil.pth")
+    with pytest.raises(CheckpointError, match=r"pickles the Python object _io\.open"):
+        load_mast3r(model, tmp_path / "evil.pth")
+    assert not marker.exists()  # the default load never runs the file's code
+    with pytest.raises(MissingWeightsError, match=rf"not found at .*nope\.pth: download {MAST3R_FILE} from https://"):
         load_mast3r(model, tmp_path / "nope.pth")
     bad = tmp_path / "bad.pth"
     bad.write_bytes(b"not a checkpoint")

@@ -89,7 +89,7 @@ def test_sim_convert_train_both_stages_and_eval(tmp_path):
     from hub_server import hub_environment
 
     with hub_environment(tmp_path / "hub", token="hf_gafE2eToken0123456789") as hub:
-        _train(
+        ref = _train(
             ds, tmp_path / "ref", "refiner",
             [f"--policy.world_model_path={wm}", "--policy.push_to_hub=true", "--policy.repo_id=tester/gaf-e2e"],
             online=True,
@@ -120,3 +120,23 @@ def test_sim_convert_train_both_stages_and_eval(tmp_path):
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
     assert 0.0 <= info["overall"]["pc_success"] <= 100.0
+    # The refiner's action bounds came from the dataset's own chunks (action_norm=dataset).
+    cfg = json.loads((ref / "config.json").read_text())
+    low, high = cfg["action_low"], cfg["action_high"]
+    assert len(low) == 6 and all(h > lo for lo, h in zip(low, high, strict=True))
+    # The offline gate on the last episode, with the checkpoints just trained.
+    gate = tmp_path / "chunks.json"
+    _run(
+        [sys.executable, str(Path(__file__).parents[1] / "scripts" / "eval_chunks.py"), "--dataset", str(ds),
+         "--world-model", str(wm), "--refiner", str(ref), "--held-out-episodes", "1", "--max-pairs", "3",
+         "--bootstrap", "200", "--json", str(gate)],
+        tmp_path,
+    )  # fmt: skip
+    res = json.loads(gate.read_text())
+    arms = ("hold_still", "init_action", "refiner_from_noise", "gaf", "oracle_init")
+    for arm in arms:
+        assert set(res[arm]) >= {"mean_mm", "last_mm", "rot_deg", "gripper_acc", "ci95_mean_mm"}
+        lo, hi = res[arm]["ci95_mean_mm"]
+        assert lo - 1e-6 <= res[arm]["mean_mm"] <= hi + 1e-6 and lo >= 0.0
+    assert {"gaf - hold_still", "gaf - refiner_from_noise"} <= set(res["paired"])
+    assert res["setup"]["pairs"] == 3 and res["setup"]["held_out_episodes"] == [1]

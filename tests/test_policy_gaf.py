@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -123,9 +124,27 @@ def test_world_model_stage_executes_the_init_action_from_a_queue(monkeypatch):
     chunk = real(obs)
     assert chunk.shape == (3, 4, 8)
     assert torch.allclose(chunk[..., 3:7].norm(dim=-1), torch.ones(3, 4), atol=1e-4)
-    # gripper stays at the current opening; positions stay near the current EE (an untrained GAF moves little)
-    assert torch.allclose(chunk[..., 7], obs["observation.state"][:, None, 7].expand(3, 4))
+    # the gripper command is GAF's predicted opening (in [0, 1]); positions stay near the current EE
+    # (an untrained GAF moves little)
+    assert bool(((chunk[..., 7] >= 0) & (chunk[..., 7] <= 1)).all())
     assert (chunk[..., :3] - obs["observation.state"][:, None, :3]).norm(dim=-1).max() < 0.5
+
+
+def test_init_action_arm_takes_the_gripper_command_from_the_world_model(monkeypatch):
+    """Issue 13 bug 4: the init-action arm used to freeze the gripper at its current opening, so a grasp
+    was impossible by construction. It now follows GAF's predicted opening, interpolated over dt."""
+    import lerobot_policy_gaf.modeling_gaf as mg
+
+    torch.manual_seed(0)
+    policy = GafPolicy(_config(stage="world_model")).eval()
+    obs = syn.batch(2, SIZE)
+    obs["observation.state"][:, 7] = 1.0  # open now
+    monkeypatch.setattr(mg, "predicted_opening", lambda g, part, *a: torch.zeros(g.batch_size))  # GAF: close
+    chunk = policy.predict_action_chunk(obs)
+    steps = policy.config.dt_frames
+    n = policy.config.n_action_steps
+    expected = 1.0 - torch.arange(1, steps + 1)[:n] / steps  # from open towards GAF's closed, over dt
+    assert torch.allclose(chunk[..., 7], expected.expand(2, n).float(), atol=1e-5)
 
 
 def test_refiner_stage_needs_a_world_model(tmp_path):
@@ -226,3 +245,68 @@ def test_gaf_renders_can_join_the_guidance(world_model_dir):
     assert torch.isfinite(loss)
     chunk = policy.eval().predict_action_chunk(syn.batch(1, SIZE))
     assert chunk.shape == (1, 4, 8) and torch.isfinite(chunk).all()
+
+
+def test_gaf_channel_is_the_current_render_and_the_real_wrist_image(world_model_dir, monkeypatch):
+    """Issue 13 bug 5: the paper paints the guidance on GAF's current renders (and the real wrist image);
+    the channel used to be the future render. ``guidance_gaf_time=future`` keeps the old behaviour."""
+    torch.manual_seed(0)
+    policy = GafPolicy(
+        _config(stage="refiner", world_model_path=str(world_model_dir), guidance_gaf_render=True)
+    ).eval()
+    assert policy.config.guidance_gaf_time == "now" and policy.config.guidance_real_cameras == ["wrist"]
+    batch = syn.batch(1, SIZE)
+    inp = policy._refiner_inputs(batch)
+    g = policy._gaussians(batch)
+    with torch.no_grad():
+        now = policy._gaf_renders(batch, inp, g)
+        moved = dataclasses.replace(g[0], delta_means=g[0].delta_means + 0.05)  # a visible future motion
+        now_moved = policy._gaf_renders(batch, inp, (moved, *g[1:]))
+    cams = policy.config.input_cameras
+    wrist = cams.index("wrist")
+    static = [i for i in range(len(cams)) if i != wrist]
+    assert torch.equal(now[:, wrist], inp.images[:, wrist])  # the real wrist image
+    assert torch.equal(now[:, static], now_moved[:, static])  # current render: the motion does not show
+    policy.config.guidance_gaf_time = "future"
+    with torch.no_grad():
+        fut = policy._gaf_renders(batch, inp, (moved, *g[1:]))
+    assert not torch.equal(fut[:, static], now[:, static])
+    with pytest.raises(ValueError, match="guidance_gaf_time"):
+        _config(guidance_gaf_time="later")
+
+
+def test_refiner_ema_trails_the_weights_and_samples(world_model_dir):
+    torch.manual_seed(0)
+    policy = GafPolicy(_config(stage="refiner", world_model_path=str(world_model_dir), refiner_ema_decay=0.9))
+    assert policy.refiner_ema is not None and policy.sampling_refiner is policy.refiner_ema
+    w0 = next(policy.refiner_ema.parameters()).clone()
+    opt = torch.optim.SGD(policy.get_optim_params(), lr=0.5)
+    policy.train()
+    for seed in range(3):
+        loss, _ = policy.forward(syn.batch(2, SIZE, chunk=4, seed=seed))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    w_train = next(policy.refiner.parameters())
+    w_ema = next(policy.refiner_ema.parameters())
+    assert int(policy.ema_updates) == 3
+    assert not torch.equal(w_ema, w0) and not torch.equal(w_ema, w_train)  # it moved, and it trails
+    assert not any(p.requires_grad for p in policy.refiner_ema.parameters())
+    off = GafPolicy(_config(stage="refiner", world_model_path=str(world_model_dir), refiner_ema_decay=0.0))
+    assert off.refiner_ema is None and off.sampling_refiner is off.refiner
+
+
+def test_dataset_action_bounds_cover_the_datasets_chunks(tiny_png_dataset):
+    from lerobot_policy_gaf.modeling_gaf import dataset_action_bounds
+
+    from gafdata.reader import GafDataset
+    from gafmodel.geometry import invert_transform, matrix_to_rotvec, pose_to_matrix
+
+    low, high = dataset_action_bounds(tiny_png_dataset, 4)
+    ds = GafDataset(tiny_png_dataset)
+    st, ac = torch.from_numpy(ds.state).double(), torch.from_numpy(ds.action).double()
+    rel = invert_transform(pose_to_matrix(st[:, :3], st[:, 3:7])) @ pose_to_matrix(ac[:, :3], ac[:, 3:7])
+    v = torch.cat([rel[:, :3, 3], matrix_to_rotvec(rel[:, :3, :3])], -1)  # the s = 0 step of every chunk
+    inside = (v >= torch.tensor(low, dtype=v.dtype)) & (v <= torch.tensor(high, dtype=v.dtype))
+    assert float(inside.double().mean()) > 0.95
+    assert all(h - lo >= 0.02 - 1e-9 for lo, h in zip(low[:3], high[:3], strict=True))

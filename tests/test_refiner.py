@@ -207,3 +207,56 @@ def test_eps_ablation_skips_the_rigid_fit(monkeypatch):
     assert T_out.shape == (2, S, 4, 4) and torch.isfinite(T_out).all()
     with pytest.raises(ValueError, match="x0_source"):
         RefinerConfig(x0_source="both")
+
+
+def test_eps_fallback_never_amplifies_the_noise_from_pure_noise(monkeypatch):
+    """Issue 13 bug 1: at t = 49, x0 = (x - sqrt(1 - a) eps) / sqrt(a) multiplies the network's eps error by
+    about 1000 (5 % of chunk steps ended > 0.5 m off, up to 224 m). Below MIN_ALPHA_BAR_EPS the previous
+    estimate is kept instead, so a wrong eps prediction can no longer throw the chunk away."""
+    from gafmodel.refiner.diffusion import MIN_ALPHA_BAR_EPS
+
+    r = _refiner(x0_source="eps", num_inference_steps=3).eval()
+    assert float(r.scheduler.alphas_cumprod[49]) < 1e-3 < MIN_ALPHA_BAR_EPS  # the regime of the bug
+
+    def wrong_eps(g, x_t, opening, t):  # an eps prediction that is off by 0.3 everywhere
+        return torch.zeros(*g.points_ee.shape), torch.full_like(x_t, 0.3), torch.zeros(x_t.shape[:2])
+
+    monkeypatch.setattr(r, "_net", wrong_eps)
+
+    def worst_translation() -> float:
+        worst = 0.0
+        for seed in range(4):
+            T_out, _ = r.sample(_inputs(), None, generator=torch.Generator().manual_seed(seed))
+            assert torch.isfinite(T_out).all()
+            worst = max(worst, float(T_out[..., :3, 3].abs().max()))
+        return worst
+
+    # At most sqrt(1 / MIN_ALPHA_BAR_EPS) = 2.2x the sampled noise: a few normalised units, not metres.
+    assert worst_translation() < 8 * r.config.translation_range
+    import gafmodel.refiner.diffusion as diffusion
+
+    monkeypatch.setattr(diffusion, "MIN_ALPHA_BAR_EPS", 0.0)  # the old loop, for contrast
+    assert worst_translation() > 50 * r.config.translation_range
+
+
+def test_per_dimension_bounds_round_trip_and_size_each_axis():
+    from gafmodel.refiner.diffusion import relative_action_bounds
+
+    g = torch.Generator().manual_seed(0)
+    t = torch.randn(500, 3, generator=g) * torch.tensor([0.05, 0.01, 0.002]) + torch.tensor([0.0, 0.02, 0.0])
+    rv = torch.randn(500, 3, generator=g) * torch.tensor([0.2, 0.02, 0.01])
+    T = make_transform(rotvec_to_matrix(rv), t)
+    low, high = relative_action_bounds(T)
+    assert len(low) == len(high) == 6 and all(h > lo for lo, h in zip(low, high, strict=True))
+    # x is wide where the data is wide; the quiet z axis gets the 1 cm floor; y is centred at 2 cm
+    assert high[0] - low[0] > 0.2 and high[2] - low[2] == pytest.approx(0.02, abs=1e-6)
+    assert (low[1] + high[1]) / 2 == pytest.approx(0.02, abs=3e-3)
+    x = encode_relative(T, 0.15, 0.8, low, high)
+    assert float(x.abs().quantile(0.98)) <= 1.0  # the data fills [-1, 1]
+    assert torch.allclose(decode_relative(x, 0.15, 0.8, low, high), T, atol=1e-5)
+    r = _refiner(action_low=tuple(low), action_high=tuple(high))
+    assert torch.allclose(r.decode(r.encode(T[:8].reshape(2, 4, 4, 4))), T[:8].reshape(2, 4, 4, 4), atol=1e-5)
+    with pytest.raises(ValueError, match="go together"):
+        RefinerConfig(action_low=tuple(low))
+    with pytest.raises(ValueError, match="exceed"):
+        RefinerConfig(action_low=tuple(high), action_high=tuple(low))

@@ -26,8 +26,11 @@ def test_reproduce_smoke(tmp_path):
     report = json.loads((tmp_path / "w" / "report.json").read_text())
     assert not report["errors"]
     cells = report["success"]["push_button"]
-    for method in ("diffusion", "gaf_no_world_model", "gaf_init_action", "gaf"):
+    for method in ("diffusion", "gaf_no_world_model", "gaf_init_action", "gaf", "hold_still", "random"):
         assert 0.0 <= cells[method]["pc_success"] <= 100.0
+        assert cells[method]["seeds"] == cells["gaf"]["seeds"], method  # paired: the same seeds
+    assert set(cells["tests"]) == {"diffusion", "gaf_no_world_model", "gaf_init_action", "hold_still", "random"}
+    assert "95 % CI" in text and "McNemar p" in text and "reference: hold still" in text
     assert set(report["multitask"]) == {"push_button", "close_laptop"}
     assert report["recon"]["push_button"]["current_psnr"] > 0
     assert (results.parent / "results" / "spatial.png").is_file()

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from gafdata.calibration import resize_K
 from gafdata.errors import ConversionError
 from gafdata.geometry import intrinsics, invert_transform, is_rigid
 
@@ -52,15 +53,7 @@ class CameraCalibration:
         """``K`` for an image of ``width x height`` (scaled when calibrated at another size)."""
         if self.width is None or self.height is None or (self.width, self.height) == (width, height):
             return self.K
-        sx, sy = width / self.width, height / self.height
-        K = self.K.copy()
-        # Pixel centres at integer coordinates: u' = (u + 0.5) * s - 0.5.
-        K[0, 0] *= sx
-        K[0, 1] *= sx
-        K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-        K[1, 1] *= sy
-        K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-        return K
+        return resize_K(self.K, (self.height, self.width), (height, width))
 
 
 def _matrix(value: Any, shape: tuple[int, int], where: str) -> np.ndarray:

@@ -7,6 +7,7 @@ revolute joints, metres for prismatic ones), in the order of :attr:`UrdfKinemati
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +16,9 @@ import numpy as np
 
 from gafdata.errors import ConversionError
 from gafdata.geometry import make_transform, matrix_to_pose, pose_to_matrix
+
+#: Link names that mark a tool frame, tried in this order (lower case, searched).
+_EE_LINK_NAMES = (r"tool", r"tcp", r"gripper_frame", r"(^|_)(ee|eef|end_effector)(_|$)")
 
 
 @dataclass(frozen=True)
@@ -61,16 +65,23 @@ class UrdfKinematics:
             ) from e
         self.links: dict[str, int] = {}
         self.joints: list[JointInfo] = []
+        self._parent: dict[int, int] = {}  # link (= joint) index -> parent link index (-1: the base)
+        self._fixed: set[int] = set()  # links attached to their parent by a fixed joint
         for j in range(p.getNumJoints(self._body, physicsClientId=self._cid)):
             info = p.getJointInfo(self._body, j, physicsClientId=self._cid)
             name, kind, lower, upper, link = info[1].decode(), info[2], info[8], info[9], info[12].decode()
             self.links[link] = j
+            self._parent[j] = int(info[16])
+            if kind == p.JOINT_FIXED:
+                self._fixed.add(j)
             if kind in (p.JOINT_REVOLUTE, p.JOINT_PRISMATIC):
                 self.joints.append(
                     JointInfo(name, j, kind == p.JOINT_PRISMATIC, float(lower), float(upper), link)
                 )
+        #: Why this link is the end effector (printed by the converter).
+        self.ee_link_reason = "--ee-link"
         if ee_link is None:
-            ee_link = self.default_ee_link()
+            ee_link, self.ee_link_reason = self.default_ee_link()
         if ee_link not in self.links:
             self.close()
             raise ConversionError(
@@ -79,12 +90,43 @@ class UrdfKinematics:
         self.ee_link = ee_link
         self._ee = self.links[ee_link]
 
-    def default_ee_link(self) -> str:
-        """The last link that is not a finger (``panda_grasptarget`` for pybullet_data's Panda)."""
-        candidates = [name for name in self.links if "finger" not in name.lower()]
-        if not candidates:
+    def _depth(self, j: int) -> int:
+        d = 0
+        while j >= 0 and d <= len(self._parent):
+            j, d = self._parent[j], d + 1
+        return d
+
+    def _under(self, j: int, ancestors: set[int]) -> bool:
+        while j >= 0:
+            if j in ancestors:
+                return True
+            j = self._parent[j]
+        return False
+
+    def default_ee_link(self) -> tuple[str, str]:
+        """``(link, why)``: the tool frame, never a finger. The deepest link named like a tool frame
+        (``*tool*``, ``*tcp*``, ``*gripper_frame*``, ``*ee*``), else the last link fixed below the
+        arm's last movable joint (``panda_grasptarget`` for pybullet_data's Panda)."""
+        if not self.links:
             raise ConversionError(f"{self.urdf}: the URDF has no links; pass --ee-link")
-        return candidates[-1]
+        fingers = {j.index for j in self.finger_joints}
+        names = {j: n for n, j in self.links.items() if not self._under(j, fingers) and "finger" not in n.lower()}
+        for pattern in _EE_LINK_NAMES:
+            hits = [j for j, n in names.items() if re.search(pattern, n.lower())]
+            if hits:
+                j = max(hits, key=lambda k: (self._depth(k), k))
+                return names[j], f"named like a tool frame ({pattern.strip('()^$|_')})"
+        arm = [j.index for j in self.arm_joints]
+        top = max(arm, key=lambda k: (self._depth(k), k)) if arm else -1
+        fixed_below = [j for j in names if j in self._fixed and (top < 0 or self._under(j, {top})) and j != top]
+        if fixed_below:
+            j = max(fixed_below, key=lambda k: (self._depth(k), k))
+            return names[j], "the last fixed link after the arm's last joint"
+        if top >= 0 and top in names:
+            return names[top], "the link of the arm's last joint"
+        if not names:
+            raise ConversionError(f"{self.urdf}: every link is a finger; pass --ee-link")
+        return names[max(names)], "the last link that is not a finger"
 
     @property
     def joint_names(self) -> list[str]:

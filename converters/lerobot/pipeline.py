@@ -27,6 +27,7 @@ import argparse
 import json
 import logging
 import re
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,6 +44,7 @@ from gafdata.geometry import (
     quat_to_matrix,
     rotvec_to_matrix,
 )
+from gafdata.profile import NO_GRIPPER_OPENING
 
 log = logging.getLogger(__name__)
 
@@ -133,6 +135,65 @@ def _parse_episode_list(text: str | None, total: int, where: str) -> list[int] |
     if bad:
         raise ConversionError(f"{where}: episodes {bad} do not exist (it has {total}, 0..{total - 1})")
     return sorted(set(out))
+
+
+def check_arguments(inp: str, args: argparse.Namespace) -> None:
+    """Fail fast on argument mistakes, reading only JSON, YAML and parquet metadata (no LeRobot, no
+    torch): a missing --calibration or --urdf file, --lerobot-episodes out of range, a --camera-map
+    source the dataset lacks, and (local folders) video files the episodes need but the folder lacks."""
+    for opt in ("calibration", "urdf"):
+        value = getattr(args, opt, None)
+        if value is not None and not Path(value).is_file():
+            raise ConversionError(f"--{opt} {value}: file not found")
+    if getattr(args, "calibration", None) is not None:
+        load_calibration_yaml(args.calibration)
+    cmap = _parse_camera_map(getattr(args, "camera_map", None))
+    path = Path(inp)
+    if not path.is_dir():
+        return  # a Hub repo id: checked once its metadata is downloaded
+    if (path / "meta" / "gaf.json").is_file():
+        raise ConversionError(f"{path}: already a gaf frame-pair dataset (meta/gaf.json); use it as it is")
+    info = _read_info(path)
+    _check_version(info, str(path))
+    total = int(info.get("total_episodes", 0))
+    selected = _parse_episode_list(getattr(args, "lerobot_episodes", None), total, str(path))
+    features = info.get("features") or {}
+    cams = [k for k, f in features.items() if isinstance(f, dict) and f.get("dtype") in ("image", "video")]
+    for src_key, _dst in cmap:
+        _resolve_key(src_key, cams, "--camera-map")
+    _check_video_files(path, info, selected)
+
+
+def _check_video_files(root: Path, info: dict[str, Any], episodes: list[int] | None) -> None:
+    """Name the first video file that the (selected) episodes need and ``root`` lacks."""
+    template = info.get("video_path")
+    keys = [k for k, f in (info.get("features") or {}).items() if isinstance(f, dict) and f.get("dtype") == "video"]
+    files = sorted((root / "meta" / "episodes").glob("*/*.parquet"))
+    if not template or not keys or not files:
+        return
+    import pyarrow.parquet as pq
+
+    wanted = None if episodes is None else set(episodes)
+    for f in files:
+        cols = ["episode_index"] + [f"videos/{k}/{c}" for k in keys for c in ("chunk_index", "file_index")]
+        try:
+            table = pq.read_table(f, columns=cols).to_pydict()
+        except Exception:  # an unusual layout: LeRobot itself reports it when it opens the dataset
+            return
+        for row, ep in enumerate(table["episode_index"]):
+            if wanted is not None and int(ep) not in wanted:
+                continue
+            for k in keys:
+                rel = template.format(
+                    video_key=k,
+                    chunk_index=int(table[f"videos/{k}/chunk_index"][row]),
+                    file_index=int(table[f"videos/{k}/file_index"][row]),
+                )
+                if not (root / rel).is_file():
+                    raise ConversionError(
+                        f"{root / rel}: video of {k} (episode {ep}) is missing; the source dataset is "
+                        "incomplete: copy the whole folder, or leave the episode out with --lerobot-episodes"
+                    )
 
 
 def open_source(inp: str, revision: str | None = None, episodes: str | None = None) -> Source:
@@ -364,7 +425,7 @@ def _gripper_from_args(
     if spec is None:
         return None
     if str(spec).lower() == "none":
-        return Gripper("constant", value=1.0, label="none (always open)")
+        return Gripper("constant", value=NO_GRIPPER_OPENING, label="none (always open)")
     i = _find_element(str(spec), names, dim, key)
     lo, hi = rng or (0.0, 1.0)
     label = f"{key}[{i}]" + (f" ({names[i]})" if names else "")
@@ -572,6 +633,19 @@ def pose_reader(
     )
 
 
+def choice_notes(kin: Any | None, reader: PoseReader) -> list[str]:
+    """One line per guess the user should know about: the end-effector link picked by default, and a
+    joint mapping by position (the state's names do not match the URDF's joints)."""
+    notes = []
+    if kin is not None and kin.ee_link_reason != "--ee-link":
+        notes.append(f"end-effector link {kin.ee_link} ({kin.ee_link_reason}; --ee-link to change)")
+    d = reader.describe
+    if str(d.get("joint_mapping", "")).startswith("position"):
+        pairs = ", ".join(f"{d['feature']}[{i}]={j}" for j, i in d["joints"].items())
+        notes.append(f"{d['feature']} names do not match the URDF joints; mapped by position: {pairs} (--joint-names)")
+    return notes
+
+
 # ── cameras ──────────────────────────────────────────────────────────────
 @dataclass
 class Camera:
@@ -757,6 +831,7 @@ def convert(inputs: list[str], args: argparse.Namespace) -> Path:
 
     if len(inputs) != 1:
         raise ConversionError(f"lerobot: convert one dataset at a time (got {len(inputs)} inputs)")
+    check_arguments(inputs[0], args)  # argument mistakes fail here, before LeRobot or torch is imported
     masks = bool(getattr(args, "masks", False))
     src = open_source(
         inputs[0], getattr(args, "source_revision", None), getattr(args, "lerobot_episodes", None)
@@ -773,6 +848,8 @@ def convert(inputs: list[str], args: argparse.Namespace) -> Path:
     kin = UrdfKinematics(urdf, getattr(args, "ee_link", None), T_world_from_base) if urdf else None
     try:
         state_reader = pose_reader(state_key, src.features[state_key], args, kin, T_world_from_base, src.name)
+        for line in choice_notes(kin, state_reader):
+            print(f"gafdata convert: note: {line}", file=sys.stderr)
         action_mode = getattr(args, "action", None) or "auto"
         action_reader: PoseReader | None = None
         if action_mode in ("auto", "source") and "action" in src.features:

@@ -421,7 +421,7 @@ def convert_demos(
 
     from converters.pybullet.cameras import CameraConfig
     from gafdata.profile import DEFAULT_DT_FRAMES, CameraSpec
-    from gafdata.writer import FramePairWriter
+    from gafdata.writer import FramePairWriter, source_inputs
 
     manifests = find_manifests(inputs)
     if not manifests:
@@ -480,7 +480,7 @@ def convert_demos(
     total = sum(int(m.get("num_frames") or 0) for m in metas) or None
     source = {
         "kind": "pybullet",
-        "inputs": [str(Path(i).resolve()) for i in inputs],
+        "inputs": source_inputs(inputs),
         "tasks": sorted({str(m.get("task", "")) for m in metas}),
         "episodes": len(manifests),
         "ee_link": str(metas[0]["robot"].get("ee_link", "panda_grasptarget")),

@@ -24,8 +24,12 @@ def detect(inputs: list[str]) -> bool:
 
 
 def add_arguments(group: argparse._ArgumentGroup) -> None:
+    from gafdata.commands import positive_int
+
     group.add_argument("--mapping", default=None, help="mapping YAML (default: what `gafdata inspect` suggests)")
-    group.add_argument("--fps", type=int, default=None, help="output frames per second (overrides the mapping)")
+    group.add_argument(
+        "--fps", type=positive_int, default=None, help="output frames per second (overrides the mapping)"
+    )
     group.add_argument("--task", default=None, help="task text of every episode (overrides the mapping)")
     group.add_argument("--resume", action="store_true", help="continue an interrupted multi-input conversion")
     group.add_argument(

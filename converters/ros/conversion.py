@@ -33,6 +33,7 @@ from converters.ros.messages import (
     decode_depth,
     decode_image,
     jpeg_layout_of,
+    max_image_pixels,
     parse_camera_info,
     parse_joint_state,
     parse_pose,
@@ -41,11 +42,15 @@ from converters.ros.messages import (
     peek_stamp,
     stamp_ns,
 )
+from converters.ros.poses import T_BODY_FROM_OPTICAL as T_BODY_FROM_OPTICAL  # re-exported
+from converters.ros.poses import PoseSeries, PoseSources
 from converters.ros.sources import open_recording
-from converters.ros.sync import effective_stamps, error_summary, hold, interpolate, synchronise
-from converters.ros.tf import TFBuffer, TFError
+from converters.ros.sync import effective_stamps, error_summary, hold, interpolate, overlap_hint, synchronise
+from converters.ros.tf import TFBuffer
+from gafdata.calibration import normalise_distortion, resize_K
 from gafdata.errors import ConversionError, GafDataError, RecordingError, one_line
-from gafdata.geometry import invert_transform, matrix_to_pose, pose_to_matrix
+from gafdata.geometry import matrix_to_pose
+from gafdata.profile import NO_GRIPPER_OPENING, CameraSpec
 from gafdata.video import encode_jpeg, encoded_frame, jpeg_layout
 
 log = logging.getLogger(__name__)
@@ -71,10 +76,6 @@ def depth_key(camera: str) -> str:
     return f"depth.{camera}"
 
 
-#: ``T_body_from_optical`` for a camera frame that follows ROS body axes (x forward, y left, z up).
-T_BODY_FROM_OPTICAL = np.array(
-    [[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
-)
 
 _HEADER_FIRST = {"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"}
 
@@ -87,7 +88,8 @@ class CameraPlan:
     ``(width, height)``; ``source_size`` the recorded one; ``undistort`` holds ``(K_rec, D, model)``.
     ``jpeg`` is the ``(width, height, pix_fmt)`` of the stream's first image when it is a JPEG that
     can be stored as recorded; ``copy`` says that pass 2 stores the JPEG frames as they are
-    (``--vcodec copy``).
+    (``--vcodec copy``). ``distortion`` is the ``(model, coefficients)`` of the stored images
+    (``meta/gaf.json``): ``("none", ())`` unless they are kept distorted (``undistort: false``).
     """
 
     name: str
@@ -102,6 +104,7 @@ class CameraPlan:
     depth: DepthPlan | None = None
     jpeg: tuple[int, int, str] | None = None
     copy: bool = False
+    distortion: tuple[str, tuple[float, ...]] = ("none", ())
 
 
 @dataclass
@@ -143,6 +146,7 @@ class InputPlan:
     episodes: list[EpisodePlan]
     dropped: dict[str, int] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    ee_frame: str = "ee"  # the end effector's frame name (never a topic name)
 
 
 # ── pass 1 ──────────────────────────────────────────────────────────────
@@ -194,6 +198,7 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
         for cam in mapping.cameras:
             need(cam.topic, f"camera {cam.name}", ("image", "compressed_image"))
             need(cam.info, f"camera {cam.name} CameraInfo", ("camera_info",))
+            need(cam.pose_topic, f"camera {cam.name} pose", ("pose",))
         need(mapping.joints, "joint", ("joints",))
         need(mapping.ee_pose_topic, "end-effector pose", ("pose",))
         if mapping.gripper and mapping.gripper.topic:
@@ -225,11 +230,13 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
         grip_t: list[int] = []
         grip_v: list[float] = []
         pose_samples: list[Any] = []
+        cam_pose_samples: dict[str, list[Any]] = {c.pose_topic: [] for c in mapping.cameras if c.pose_topic}
         markers: list[int] = []
         gtopic = mapping.gripper.topic if mapping.gripper else None
         topics = (
             list(cam_by_topic) + list(info_by_topic) + list(depth_by_topic) + tf_topics
             + [t for t in (mapping.joints, mapping.ee_pose_topic, gtopic, mapping.episode_marker) if t]
+            + list(cam_pose_samples)
         )  # fmt: skip
         for topic, t_rx, raw in rec.messages(topics):
             try:
@@ -293,6 +300,8 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
                         joint_v.setdefault(n, array("d")).append(float(v))
                 if topic == mapping.ee_pose_topic:
                     pose_samples.append(parse_pose(rec.decode(topic, raw), rec.topics[topic].msgtype))
+                if topic in cam_pose_samples:
+                    cam_pose_samples[topic].append(parse_pose(rec.decode(topic, raw), rec.topics[topic].msgtype))
                 if gtopic and topic == gtopic:
                     msg = rec.decode(topic, raw)
                     assert mapping.gripper is not None
@@ -330,9 +339,10 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
         st, zeros = effective_stamps(np.array(header[cam.name]), np.array(receive[cam.name]))
         if zeros:
             warnings.append(f"{p}: camera {cam.name}: {zeros} images have a zero header.stamp; used their receive time")
+        warnings += _stamp_order(p, f"camera {cam.name}", cam.topic, st, mapping.max_bad_frames)
         stamps[cam.name] = st + cam.time_offset_ns
-        frame = cam.frame or frame_ids.get(cam.name)
-        if not frame:
+        frame = cam.frame or frame_ids.get(cam.name) or ""
+        if not frame and cam.pose_source == "tf":
             raise RecordingError(
                 f"{p}: camera {cam.name}: the images on {cam.topic} carry no frame_id; set cameras.{cam.name}.frame"
             )
@@ -362,31 +372,18 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
         cam_plans.append(cp)
 
     # ── time range where every signal exists ──
-    world = mapping.world_frame
     lo, hi = -(2**62), 2**62
-    if world is None:
-        raise ConversionError(f"{p}: no world_frame in the mapping and no TF to guess it from; set world_frame")
-    for cp in cam_plans:
-        try:
-            span = tf.chain_span(world, frames[cp.name])
-        except TFError as e:
-            raise ConversionError(f"{p}: camera {cp.name} (frame {frames[cp.name]}): {e}") from e
+    series = {t: PoseSeries.from_samples(p, t, v) for t, v in cam_pose_samples.items() if v}
+    if mapping.ee_pose_topic and pose_samples:
+        series[mapping.ee_pose_topic] = PoseSeries.from_samples(p, mapping.ee_pose_topic, pose_samples)
+    poses = PoseSources(p, mapping, tf, series)
+    for cam in mapping.cameras:
+        span = poses.camera_span(cam, frames[cam.name])
         if span:
             lo, hi = max(lo, span[0]), min(hi, span[1])
-    if mapping.ee_pose_topic:
-        if not pose_samples:
-            raise RecordingError(f"{p}: end-effector pose topic {mapping.ee_pose_topic} has no messages")
-        pt = np.array([s.stamp_ns for s in pose_samples])
-        lo, hi = max(lo, int(pt.min())), min(hi, int(pt.max()))
-    elif mapping.ee_frame:
-        try:
-            span = tf.chain_span(world, mapping.ee_frame)
-        except TFError as e:
-            raise ConversionError(f"{p}: end-effector frame {mapping.ee_frame}: {e}") from e
-        if span:
-            lo, hi = max(lo, span[0]), min(hi, span[1])
-    else:
-        raise ConversionError(f"{p}: the mapping names no ee_frame and no ee_pose_topic; set one of them")
+    span = poses.ee_span()
+    if span:
+        lo, hi = max(lo, span[0]), min(hi, span[1])
     grip_j = mapping.gripper.joint if mapping.gripper else None
     if grip_j:
         if grip_j not in joint_t:
@@ -398,6 +395,9 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
     sync = synchronise(stamps, mapping.reference, mapping.fps, mapping.slop_ns, start_ns=lo, end_ns=hi)
     dropped = dict(sync.dropped)
     if len(sync) == 0:
+        hint = overlap_hint(stamps, mapping.reference, {c.name: c.time_offset_ns for c in mapping.cameras})
+        if hint:
+            raise ConversionError(f"{p}: cameras do not overlap in time: {hint}")
         why = "; ".join(f"{k}: {v}" for k, v in dropped.items()) or "no overlap"
         raise ConversionError(
             f"{p}: no synchronised frame set (cameras, TF, joints do not overlap within the slop: {why}); "
@@ -411,6 +411,8 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
             continue
         cam = next(c for c in mapping.cameras if c.name == cp.name)
         dst, dz = effective_stamps(np.array(d_header[cp.name]), np.array(d_receive[cp.name]))
+        assert cp.depth is not None
+        warnings += _stamp_order(p, f"camera {cp.name} depth", cp.depth.topic, dst, mapping.max_bad_frames)
         dst = dst + cam.time_offset_ns
         order = np.argsort(dst, kind="stable")
         sd = dst[order]
@@ -430,20 +432,10 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
         raise ConversionError(f"{p}: no frame set has a depth image within the slop; check the depth topics")
 
     # ── poses at the frame times ──
-    T_cam: dict[str, np.ndarray] = {}
-    for cp in cam_plans:
-        cam = next(c for c in mapping.cameras if c.name == cp.name)
-        T_world_from_frame = tf.lookup(world, frames[cp.name], sync.stamps[cp.name])
-        if not cam.optical:
-            T_world_from_frame = T_world_from_frame @ T_BODY_FROM_OPTICAL
-        T_cam[cp.name] = invert_transform(T_world_from_frame)
-    if mapping.ee_pose_topic:
-        T_world_from_ee = _pose_topic_at(p, tf, world, pose_samples, sync.times)
-    else:
-        assert mapping.ee_frame is not None
-        T_world_from_ee = tf.lookup(world, mapping.ee_frame, sync.times)
+    T_cam = {c.name: poses.T_cam_from_world(c, frames[c.name], sync.stamps[c.name]) for c in mapping.cameras}
+    T_world_from_ee = poses.T_world_from_ee(sync.times)
     pos, quat = matrix_to_pose(T_world_from_ee)
-    grip = np.zeros(len(sync))
+    grip = np.full(len(sync), NO_GRIPPER_OPENING)  # no gripper mapped: open (docs/format.md)
     if mapping.gripper and grip_j:
         grip = mapping.gripper.normalise(
             interpolate(np.array(joint_t[grip_j]), np.array(joint_v[grip_j]), sync.times)[:, 0]
@@ -492,7 +484,28 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
         episodes=episodes,
         dropped=dropped,
         warnings=warnings,
+        ee_frame=poses.ee_frame,
     )
+
+
+def _stamp_order(p: Path, what: str, topic: str, stamps: np.ndarray, max_bad: float) -> list[str]:
+    """Check that ``stamps (N,)`` ns (in the order the images were recorded) never run backwards.
+
+    A few images stamped out of order (a late delivery) are sorted by stamp, as the sync does, and
+    reported; more than ``max_bad`` of them mean the stamps contradict the recording order (a clock
+    running backwards) and the conversion is refused: the camera would play backwards against the others.
+    """
+    back = int(np.count_nonzero(np.diff(stamps) < 0))
+    if not back:
+        return []
+    n = int(stamps.shape[0])
+    if back / max(1, n) > max_bad:
+        raise RecordingError(
+            f"{p}: {what}: header.stamp runs backwards on {topic} at {back} of {n} images (more than "
+            f"max_bad_frames={max_bad:g}); the stamps contradict the recording order: fix the camera clock "
+            "or re-stamp the recording"
+        )
+    return [f"{p}: {what}: header.stamp runs backwards on {topic} at {back} of {n} images; sorted by stamp"]
 
 
 def _frame_of(msg: Any) -> str:
@@ -515,6 +528,7 @@ def _camera_plan(
 ) -> CameraPlan:
     """Intrinsics of the stored image, checked against the recorded image size."""
     undistort = None
+    distortion: tuple[str, tuple[float, ...]] = ("none", ())
     if cam.K is not None:
         K = np.asarray(cam.K, dtype=np.float64)
     else:
@@ -523,11 +537,22 @@ def _camera_plan(
             raise RecordingError(
                 f"{p}: camera {cam.name}: no CameraInfo ({where}); map cameras.{cam.name}.info or give K"
             )
+        if not (np.isfinite(info.K).all() and np.isfinite(info.D).all()):
+            raise RecordingError(
+                f"{p}: camera {cam.name}: CameraInfo on {cam.info} has non-finite values (NaN or inf) in K or D; "
+                f"fix the camera's calibration or give cameras.{cam.name}.K"
+            )
         if changes:
             raise RecordingError(
                 f"{p}: camera {cam.name}: CameraInfo on {cam.info} changes during the recording "
                 f"({changes} messages "
                 "differ from the first); split the recording where the calibration changes"
+            )
+        if not info.calibrated and np.any(info.K):
+            raise RecordingError(
+                f"{p}: camera {cam.name}: CameraInfo on {cam.info} has non-positive focal lengths "
+                f"(fx {info.K[0, 0]:g}, fy {info.K[1, 1]:g}); fix the camera's calibration or give "
+                f"cameras.{cam.name}.K"
             )
         if not info.calibrated:
             raise RecordingError(
@@ -548,36 +573,26 @@ def _camera_plan(
             model = info.distortion_model or "plumb_bob"
             if model not in ("plumb_bob", "rational_polynomial", "equidistant"):
                 raise RecordingError(
-                    f"{p}: camera {cam.name}: distortion model {model!r} is not supported; set undistort: false"
+                    f"{p}: camera {cam.name}: distortion model {model!r} is not supported; "
+                    f"give cameras.{cam.name}.K to take the images as undistorted"
                 )
             undistort = (K.copy(), info.D.copy(), model)
-        elif nonzero:
-            log.warning("%s: camera %s: images kept distorted (undistort: false); K ignores D", p, cam.name)
+        elif nonzero:  # kept distorted: meta/gaf.json records the model (warned once in convert)
+            distortion = normalise_distortion(
+                info.distortion_model, info.D.tolist(), f"{p}: camera {cam.name}: CameraInfo on {cam.info}",
+                f"give cameras.{cam.name}.K to take the images as undistorted",
+            )  # fmt: skip
     out_size = cam.resize or size
+    if cam.resize and out_size[0] * out_size[1] > max_image_pixels():
+        raise RecordingError(
+            f"{p}: camera {cam.name}: cameras.{cam.name}.resize {out_size[0]}x{out_size[1]} is more than "
+            f"{max_image_pixels()} pixels (GAF_MAX_IMAGE_PIXELS); choose a smaller resize"
+        )
     if cam.resize:
-        sx, sy = out_size[0] / size[0], out_size[1] / size[1]
-        K = K.copy()
-        K[0, 0] *= sx
-        K[0, 1] *= sx
-        K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-        K[1, 1] *= sy
-        K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    return CameraPlan(cam.name, cam.role, cam.topic, kind, K, tuple(out_size), size, undistort, zeros)
-
-
-def _pose_topic_at(p: Path, tf: TFBuffer, world: str, samples: list[Any], times: np.ndarray) -> np.ndarray:
-    from converters.ros.sync import interpolate_poses
-
-    frame = samples[0].parent or world
-    st = np.array([s.stamp_ns for s in samples], dtype=np.int64)
-    T = pose_to_matrix(np.array([s.t for s in samples]), np.array([s.q for s in samples]))
-    T_frame_from_ee = interpolate_poses(st, T, times)
-    if frame == world:
-        return T_frame_from_ee
-    try:
-        return tf.lookup(world, frame, times) @ T_frame_from_ee
-    except TFError as e:
-        raise ConversionError(f"{p}: end-effector pose frame {frame}: {e}") from e
+        K = resize_K(K, (size[1], size[0]), (out_size[1], out_size[0]))
+    return CameraPlan(
+        cam.name, cam.role, cam.topic, kind, K, tuple(out_size), size, undistort, zeros, distortion=distortion
+    )
 
 
 def _episode_bounds(times: np.ndarray, markers: list[int], marker_topic: str | None) -> list[tuple[int, int]]:
@@ -626,7 +641,7 @@ class _ImageMaker:
             data = compressed_data(msg)
             if jpeg_layout(data) == self.cp.jpeg:  # stored as recorded, never decoded here
                 return encoded_frame(data.tobytes(), w, h, pix_fmt)
-        img = decode_image(msg, self.cp.kind, what=what)
+        img = decode_image(msg, self.cp.kind, what=what, expect=self.cp.source_size)
         if (img.shape[1], img.shape[0]) != self.cp.source_size:
             raise FrameError(
                 f"{what}: image is {img.shape[1]}x{img.shape[0]}, the stream's first was {self.cp.source_size}"
@@ -656,7 +671,7 @@ class _DepthMaker:
             msg = self.rec.decode(d.topic, raw)
         except Exception as e:
             raise FrameError(f"{what}: message cannot be deserialised ({type(e).__name__})") from e
-        img = decode_depth(msg, d.kind, what=what)
+        img = decode_depth(msg, d.kind, what=what, expect=d.source_size)
         if (img.shape[1], img.shape[0]) != d.source_size or str(img.dtype) != d.dtype:
             raise FrameError(
                 f"{what}: depth is {img.dtype} {img.shape[1]}x{img.shape[0]}, the stream's first was "
@@ -665,6 +680,23 @@ class _DepthMaker:
         if self.cp.size != d.source_size:
             img = cv2.resize(img, self.cp.size, interpolation=cv2.INTER_NEAREST)
         return img[..., None]
+
+
+#: Bytes of decoded images that pass 2 holds at most between reading and writing (about).
+DECODE_BUDGET_BYTES = 512 * 2**20
+
+
+def _inflight_limit(plan: InputPlan, workers: int, streams: int) -> int:
+    """How many images pass 2 decodes ahead of the writer: ``3 x workers`` frame sets, fewer when that
+    would hold more than :data:`DECODE_BUDGET_BYTES` of pixels, never less than one frame set."""
+    per_image = 1
+    for c in plan.cameras:
+        w, h = c.source_size
+        ow, oh = c.size
+        per_image = max(per_image, 3 * (w * h + ow * oh))
+        if c.depth is not None:
+            per_image = max(per_image, 4 * (w * h + ow * oh))
+    return max(streams, min(max(4, 3 * workers) * streams, DECODE_BUDGET_BYTES // per_image))
 
 
 def iter_frames(plan: InputPlan, workers: int = 1):
@@ -688,7 +720,7 @@ def iter_frames(plan: InputPlan, workers: int = 1):
     ncam = len(streams)
     next_i = 0
     counters = dict.fromkeys(topics, 0)
-    limit = max(4, 3 * workers) * ncam
+    limit = _inflight_limit(plan, workers, ncam)
 
     def ready(key: tuple[int, int], block: bool) -> dict[str, np.ndarray] | bool | None:
         futs = pending.get(key)
@@ -834,10 +866,35 @@ def _plan_copies(plans: Sequence[InputPlan]) -> None:
             c.copy = ok
 
 
+def _camera_specs(plans: Sequence[InputPlan]) -> list[CameraSpec]:
+    """The cameras of ``meta/gaf.json`` with their distortion, the same in every input; warns once per
+    camera whose images are kept distorted (``undistort: false`` with non-zero coefficients)."""
+    first = plans[0]
+    for plan in plans[1:]:
+        for a, b in zip(first.cameras, plan.cameras, strict=True):
+            if (a.distortion, a.undistort is None) != (b.distortion, b.undistort is None):
+                raise ConversionError(
+                    f"{plan.path}: camera {b.name}: distortion {b.distortion} (undistorted: {b.undistort is not None}) "
+                    f"differs from {first.path}'s {a.distortion} (undistorted: {a.undistort is not None}); "
+                    "convert them separately or set one undistort: for the camera"
+                )
+    for c in first.cameras:
+        if c.distortion[0] != "none":
+            log.warning(
+                "camera %s: images kept distorted (undistort: false); meta/gaf.json records its %s coefficients "
+                "%s, K alone does not describe the images",
+                c.name, c.distortion[0], list(c.distortion[1]),
+            )  # fmt: skip
+    return [
+        CameraSpec(c.name, c.role, c.size[0], c.size[1], c.distortion[0], c.distortion[1], c.undistort is not None)
+        for c in first.cameras
+    ]
+
+
 def convert(inputs: Sequence[str], args: argparse.Namespace) -> Path:
     """``gafdata convert`` for ROS / MCAP recordings (see module docstring)."""
     from gafdata.video import RECORDING_VCODEC
-    from gafdata.writer import CameraSpec, FramePairWriter
+    from gafdata.writer import FramePairWriter, source_inputs
 
     inputs = [str(i) for i in inputs]
     workers = max(1, int(getattr(args, "workers", 1) or 1))
@@ -855,7 +912,7 @@ def convert(inputs: Sequence[str], args: argparse.Namespace) -> Path:
         for w in plan.warnings:
             log.warning("%s", w)
     mapping = first.mapping
-    cameras = [CameraSpec(c.name, c.role, c.size[0], c.size[1]) for c in first.cameras]
+    cameras = _camera_specs(plans)
     video = not getattr(args, "images", False)
     vcodec = getattr(args, "vcodec", None) or RECORDING_VCODEC
     if vcodec == "copy":
@@ -864,7 +921,7 @@ def convert(inputs: Sequence[str], args: argparse.Namespace) -> Path:
             _plan_copies(plans)
     source = {
         "kind": "ros",
-        "inputs": [str(Path(i).resolve()) for i in inputs],
+        "inputs": source_inputs(inputs),
         "mapping": mapping.to_dict(),
     }
     resume = bool(getattr(args, "resume", False))
@@ -886,7 +943,7 @@ def convert(inputs: Sequence[str], args: argparse.Namespace) -> Path:
         video=video,
         vcodec=vcodec,
         world_frame=mapping.world_frame or "world",
-        ee_frame=mapping.ee_frame or (mapping.ee_pose_topic or "ee"),
+        ee_frame=first.ee_frame,
         extra_features=extra_features,
         overwrite=bool(getattr(args, "overwrite", False)),
         resume=resume,

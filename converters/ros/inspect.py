@@ -14,7 +14,14 @@ from typing import Any
 import numpy as np
 
 from converters.ros.mapping import CameraMap, GripperMap, Mapping, camera_name
-from converters.ros.messages import classify, parse_camera_info, parse_joint_state, parse_transforms, stamp_ns
+from converters.ros.messages import (
+    classify,
+    parse_camera_info,
+    parse_joint_state,
+    parse_transforms,
+    peek_stamp,
+    stamp_ns,
+)
 from converters.ros.sources import open_recording
 from converters.ros.tf import TFBuffer
 
@@ -24,6 +31,21 @@ _EE_NAMES = re.compile(
     r"(^|_)(ee|eef|tcp|tool0?|end_effector|endeffector|flange|hand|gripper|grasp)(_|$)|link8$"
 )
 _WRIST_NAMES = re.compile(r"wrist|hand|gripper|eye_in_hand|ee_cam")
+_IMAGE_SUFFIXES = {"image_raw", "image", "compressed", "image_color", "image_rect", "image_rect_color", "color", "rgb"}
+#: Types whose first field is a ``std_msgs/Header``: their stamps are read from the raw bytes.
+_HEADER_FIRST = {
+    "sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/CameraInfo",
+    "sensor_msgs/msg/JointState", "sensor_msgs/msg/Imu", "sensor_msgs/msg/PointCloud2",
+    "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped",
+    "geometry_msgs/msg/PoseWithCovarianceStamped", "nav_msgs/msg/Odometry",
+}  # fmt: skip
+
+
+def _rate_hz(stamps: list[int]) -> float | None:
+    """Rate (Hz) from the median interval of ``stamps`` (ns): robust to dropped messages and bursts."""
+    gaps = np.diff(np.sort(np.asarray(stamps, dtype=np.int64)))
+    gaps = gaps[gaps > 0]
+    return round(1e9 / float(np.median(gaps)), 3) if gaps.size else None
 
 
 def inspect_recording(path: str | Path) -> dict[str, Any]:
@@ -31,7 +53,7 @@ def inspect_recording(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     with open_recording(path) as rec:
         stats: dict[str, dict[str, Any]] = {
-            name: {"count": 0, "first": None, "last": None, "times": []} for name in rec.topics
+            name: {"count": 0, "first": None, "last": None, "times": [], "stamps": []} for name in rec.topics
         }
         tf = TFBuffer()
         first_msg: dict[str, Any] = {}
@@ -45,6 +67,10 @@ def inspect_recording(path: str | Path) -> dict[str, Any]:
             s["last"] = t if s["last"] is None else max(s["last"], t)
             info = rec.topics[topic]
             kind = classify(info.msgtype)
+            if info.usable and info.msgtype in _HEADER_FIRST:
+                peek = peek_stamp(raw, info.encoding)
+                if peek is not None and peek[0] > 0:
+                    s["stamps"].append(peek[0])
             if not info.usable or kind is None or topic in decode_errors:
                 continue
             if kind in ("image", "compressed_image", "camera_info", "pose") and topic in first_msg:
@@ -70,6 +96,8 @@ def inspect_recording(path: str | Path) -> dict[str, Any]:
                 except Exception as e:
                     decode_errors[topic] = str(e)
                     continue
+                if _st and info.msgtype not in _HEADER_FIRST:
+                    s["stamps"].append(_st)
                 rng = joint_ranges.setdefault(topic, {})
                 for n, p in zip(names, pos, strict=True):
                     lo_hi = rng.setdefault(n, [float(p), float(p)])
@@ -79,10 +107,10 @@ def inspect_recording(path: str | Path) -> dict[str, Any]:
         topics = []
         for name, info in rec.topics.items():
             s = stats[name]
-            # Rate from the median interval: robust to dropped messages and bursts.
-            gaps = np.diff(np.sort(np.asarray(s["times"], dtype=np.int64)))
-            gaps = gaps[gaps > 0]
-            rate = round(1e9 / float(np.median(gaps)), 3) if gaps.size else None
+            # Header stamps when every message has one (bag receive times come in bursts), else
+            # receive times.
+            by_header = s["count"] > 1 and len(s["stamps"]) == s["count"]
+            rate = _rate_hz(s["stamps"] if by_header else s["times"])
             entry: dict[str, Any] = {
                 "topic": name,
                 "type": info.msgtype,
@@ -90,6 +118,7 @@ def inspect_recording(path: str | Path) -> dict[str, Any]:
                 "count": s["count"],
                 "count_in_summary": info.count,
                 "rate_hz": rate,
+                "rate_from": "header" if by_header else "receive",
                 "kind": classify(info.msgtype),
                 "problem": info.problem or decode_errors.get(name),
             }
@@ -196,7 +225,10 @@ def suggest_mapping(report: dict[str, Any], tf: TFBuffer | None = None) -> Mappi
         if info is None:
             notes.append(f"camera {name}: no CameraInfo topic found; give cameras.{name}.K")
         if frame and tf_frames and frame not in tf_frames:
-            notes.append(f"camera {name}: frame {frame!r} is not in the TF tree")
+            notes.append(
+                f"camera {name}: frame {frame!r} is not in the TF tree; record it, or give "
+                f"cameras.{name}.T_world_from_cam, pose_topic or T_cam_from_ee (docs/recordings.md)"
+            )
         cams.append(CameraMap(name=name, topic=e["topic"], info=info["topic"] if info else None, frame=frame))
     world = None
     ee = None
@@ -221,7 +253,8 @@ def suggest_mapping(report: dict[str, Any], tf: TFBuffer | None = None) -> Mappi
             elif _WRIST_NAMES.search(c.name):
                 c.role = "wrist"
     else:
-        notes.append("no TF in the recording: give world_frame/ee_frame or ee_pose_topic and camera poses")
+        world = "world"
+        _poses_without_tf(cams, [e for e in usable if e["kind"] == "pose"], world, notes)
     joints_topic = next((e["topic"] for e in usable if e["kind"] == "joints"), None)
     gripper = None
     if joints_topic and topics[joints_topic].get("joints"):
@@ -233,7 +266,10 @@ def suggest_mapping(report: dict[str, Any], tf: TFBuffer | None = None) -> Mappi
         notes.append("no gripper signal found: the gripper opening is written as 0; map gripper: to fix")
     ee_pose_topic = None
     if ee is None:
-        ee_pose_topic = next((e["topic"] for e in usable if e["kind"] == "pose"), None)
+        used = {c.pose_topic for c in cams}
+        ee_pose_topic = next((e["topic"] for e in usable if e["kind"] == "pose" and e["topic"] not in used), None)
+        if ee_pose_topic is None:
+            notes.append("no end-effector pose found: set ee_frame (TF) or ee_pose_topic")
     rates = [topics[c.topic]["rate_hz"] for c in cams if topics[c.topic]["rate_hz"]]
     fps = max(1, round(min(rates))) if rates else 10
     ref = max(cams, key=lambda c: (c.role == "static", topics[c.topic]["count"])).name
@@ -248,6 +284,42 @@ def suggest_mapping(report: dict[str, Any], tf: TFBuffer | None = None) -> Mappi
         reference_camera=ref,
         notes=notes,
     )
+
+
+def _poses_without_tf(cams: list[CameraMap], poses: list[dict[str, Any]], world: str, notes: list[str]) -> None:
+    """Camera poses for a recording without TF: a pose topic in a camera's namespace, else the first
+    camera as the world origin (``frame: world``); notes name the other options."""
+    notes.append(
+        "no TF in the recording: each camera needs a pose: T_world_from_cam: [[4x4]] (fixed, m), "
+        "pose_topic: /TOPIC (PoseStamped, TransformStamped, Odometry, PoseInFrame), T_cam_from_ee: [[4x4]] "
+        f"(on the end effector, with ee_pose_topic), or frame: {world} (the camera is the world origin); "
+        "see docs/recordings.md"
+    )
+    origin = None
+    for c in cams:
+        ns = _camera_namespace(c.topic)
+        match = next((e["topic"] for e in poses if ns and e["topic"].startswith(ns + "/")), None)
+        if match:
+            c.pose_topic, c.frame = match, None
+            notes.append(f"camera {c.name}: pose from {match} (pose_topic); check that it is the camera's pose")
+        elif origin is None:
+            origin, c.frame = c.name, world
+            notes.append(f"camera {c.name}: placed at the world origin (frame: {world})")
+        else:
+            c.frame = None
+            notes.append(f"camera {c.name}: give cameras.{c.name}.T_world_from_cam (relative to camera {origin})")
+
+
+def _camera_namespace(topic: str) -> str:
+    """``/front/image_raw/compressed`` -> ``/front``: the topic without its image-stream suffixes
+    (without its last part when none is such a suffix)."""
+    parts = topic.rstrip("/").split("/")
+    n = len(parts)
+    while len(parts) > 2 and parts[-1].lower() in _IMAGE_SUFFIXES:
+        parts.pop()
+    if len(parts) == n:
+        parts = parts[:-1]
+    return "/".join(parts)
 
 
 def _common_prefix(a: str, b: str) -> int:

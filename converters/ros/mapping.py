@@ -28,6 +28,14 @@ Example (every key but ``cameras`` is optional)::
         time_offset: 0.0    # s added to this camera's stamps (known clock skew)
         depth: null         # depth topic registered to this camera (16UC1 / 32FC1 / 16-bit PNG /
                             # compressedDepth), stored losslessly as depth.<camera>
+        # Camera pose without TF (at most one of these; default: TF from world_frame to frame):
+        T_world_from_cam: null  # 4x4 fixed extrinsic, m, camera in OpenCV axes (or T_cam_from_world)
+        pose_topic: null    # PoseStamped / TransformStamped / Odometry / PoseInFrame of the camera,
+                            # interpolated at each image stamp (its frame chained to world by TF)
+        T_cam_from_ee: null # 4x4, a camera on the end effector: chained with the EE pose per image
+
+``frame: <world_frame>`` makes the camera the world origin (identity extrinsic, no TF needed).
+See ``docs/recordings.md``.
 """
 
 from __future__ import annotations
@@ -40,6 +48,7 @@ from typing import Any
 import numpy as np
 
 from gafdata.errors import ConversionError
+from gafdata.geometry import invert_transform, is_rigid
 
 __all__ = ["CameraMap", "GripperMap", "Mapping", "camera_name", "load_mapping", "mapping_from_dict"]
 
@@ -59,6 +68,20 @@ class CameraMap:
     undistort: bool | None = None
     time_offset_ns: int = 0
     depth: str | None = None
+    T_world_from_cam: np.ndarray | None = None
+    pose_topic: str | None = None
+    T_cam_from_ee: np.ndarray | None = None
+
+    @property
+    def pose_source(self) -> str:
+        """Where the camera pose comes from: ``fixed``, ``topic``, ``ee`` or ``tf``."""
+        if self.T_world_from_cam is not None:
+            return "fixed"
+        if self.pose_topic:
+            return "topic"
+        if self.T_cam_from_ee is not None:
+            return "ee"
+        return "tf"
 
 
 @dataclass
@@ -123,6 +146,12 @@ class Mapping:
                 d["time_offset"] = c.time_offset_ns / 1e9
             if c.depth:
                 d["depth"] = c.depth
+            if c.T_world_from_cam is not None:
+                d["T_world_from_cam"] = np.asarray(c.T_world_from_cam, dtype=float).tolist()
+            if c.pose_topic:
+                d["pose_topic"] = c.pose_topic
+            if c.T_cam_from_ee is not None:
+                d["T_cam_from_ee"] = np.asarray(c.T_cam_from_ee, dtype=float).tolist()
             cams[c.name] = d
         out: dict[str, Any] = {
             "fps": self.fps,
@@ -173,7 +202,11 @@ def camera_name(topic: str) -> str:
     return name or "camera"
 
 
-_CAM_KEYS = {"topic", "info", "role", "frame", "optical", "K", "resize", "undistort", "time_offset", "depth"}
+_CAM_KEYS = {
+    "topic", "info", "role", "frame", "optical", "K", "resize", "undistort", "time_offset", "depth",
+    "T_world_from_cam", "T_cam_from_world", "pose_topic", "T_cam_from_ee", "T_ee_from_cam",
+}  # fmt: skip
+_POSE_KEYS = ("T_world_from_cam", "T_cam_from_world", "pose_topic", "T_cam_from_ee", "T_ee_from_cam")
 _TOP_KEYS = {
     "fps", "slop", "dt_frames", "task", "world_frame", "ee_frame", "ee_pose_topic", "joints", "gripper",
     "reference_camera", "episode_marker", "max_bad_frames", "tf_tolerance", "cameras",
@@ -206,7 +239,22 @@ def mapping_from_dict(d: Any, where: str = "mapping") -> Mapping:
         unknown = set(cd) - _CAM_KEYS
         if unknown:
             raise bad(f"{key}.{sorted(unknown)[0]}", f"unknown key (known: {', '.join(sorted(_CAM_KEYS))})")
-        role = str(cd.get("role", "static"))
+        given = [k for k in _POSE_KEYS if cd.get(k) is not None]
+        if len(given) > 1:
+            raise bad(key, f"give one camera pose source, not {' and '.join(given)}")
+        T_world_from_cam = T_cam_from_ee = None
+        if cd.get("T_world_from_cam") is not None:
+            T_world_from_cam = _rigid(cd["T_world_from_cam"], f"{where}: {key}.T_world_from_cam")
+        elif cd.get("T_cam_from_world") is not None:
+            T_world_from_cam = invert_transform(_rigid(cd["T_cam_from_world"], f"{where}: {key}.T_cam_from_world"))
+        if cd.get("T_cam_from_ee") is not None:
+            T_cam_from_ee = _rigid(cd["T_cam_from_ee"], f"{where}: {key}.T_cam_from_ee")
+        elif cd.get("T_ee_from_cam") is not None:
+            T_cam_from_ee = invert_transform(_rigid(cd["T_ee_from_cam"], f"{where}: {key}.T_ee_from_cam"))
+        pose_topic = cd.get("pose_topic")
+        if pose_topic is not None and not (isinstance(pose_topic, str) and pose_topic):
+            raise bad(f"{key}.pose_topic", "give a topic name, e.g. /camera/pose")
+        role = str(cd.get("role", "wrist" if T_cam_from_ee is not None else "static"))
         if role not in ("static", "wrist", "novel"):
             raise bad(f"{key}.role", f"{role!r} is not static, wrist or novel")
         K = cd.get("K")
@@ -235,6 +283,9 @@ def mapping_from_dict(d: Any, where: str = "mapping") -> Mapping:
                 undistort=cd.get("undistort"),
                 time_offset_ns=int(float(cd.get("time_offset", 0.0) or 0.0) * 1e9),
                 depth=cd.get("depth"),
+                T_world_from_cam=T_world_from_cam,
+                pose_topic=pose_topic,
+                T_cam_from_ee=T_cam_from_ee,
             )
         )
     fps = d.get("fps", 10)
@@ -280,6 +331,19 @@ def mapping_from_dict(d: Any, where: str = "mapping") -> Mapping:
         max_bad_frames=mbf,
         tf_tolerance_s=float(d.get("tf_tolerance", 0.0) or 0.0),
     )
+
+
+def _rigid(value: Any, where: str) -> np.ndarray:
+    """A 4x4 rigid transform (m) from nested lists or 16 row-major numbers."""
+    try:
+        T = np.asarray(value, dtype=np.float64).reshape(4, 4)
+    except (TypeError, ValueError) as e:
+        raise ConversionError(f"{where}: give a 4x4 matrix as [[...], [...], [...], [...]] (metres)") from e
+    if not is_rigid(T):
+        raise ConversionError(
+            f"{where}: not a rigid transform (rotation must be orthonormal with det +1, last row 0 0 0 1)"
+        )
+    return T
 
 
 def load_mapping(path: str | Path) -> Mapping:

@@ -10,6 +10,7 @@ Images come out as RGB ``uint8 (H, W, 3)``; depth as ``uint16 (H, W)`` millimetr
 from __future__ import annotations
 
 import base64
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,9 +24,11 @@ __all__ = [
     "Transform",
     "classify",
     "compressed_data",
+    "compressed_size",
     "decode_depth",
     "decode_image",
     "jpeg_layout_of",
+    "max_image_pixels",
     "parse_camera_info",
     "parse_joint_state",
     "parse_pose",
@@ -52,6 +55,8 @@ KINDS: dict[str, str] = {
     "geometry_msgs/msg/PoseStamped": "pose",
     "geometry_msgs/msg/TransformStamped": "pose",
     "foxglove.PoseInFrame": "pose",
+    "nav_msgs/msg/Odometry": "pose",
+    "geometry_msgs/msg/PoseWithCovarianceStamped": "pose",
 }
 
 
@@ -119,6 +124,68 @@ def peek_stamp(raw: bytes | memoryview, encoding: str) -> tuple[int, str] | None
 
 
 # ── images ──────────────────────────────────────────────────────────────
+#: The largest image, in pixels, that is ever decoded or stored (``GAF_MAX_IMAGE_PIXELS`` overrides):
+#: 8192 x 8192, 192 MiB as RGB. A header claiming more is refused before anything is allocated.
+MAX_IMAGE_PIXELS = 8192 * 8192
+
+_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # start of frame, every coding process
+
+
+def max_image_pixels() -> int:
+    """:data:`MAX_IMAGE_PIXELS`, or ``GAF_MAX_IMAGE_PIXELS`` when set to a positive whole number."""
+    raw = os.environ.get("GAF_MAX_IMAGE_PIXELS", "").strip()
+    if raw.isdigit() and int(raw) > 0:
+        return int(raw)
+    if raw:
+        raise GafDataError(f"GAF_MAX_IMAGE_PIXELS={raw!r}: must be a positive whole number of pixels")
+    return MAX_IMAGE_PIXELS
+
+
+def compressed_size(data: np.ndarray | bytes) -> tuple[int, int] | None:
+    """``(width, height)`` a JPEG (frame header) or PNG (``IHDR``) claims, read without decoding; ``None``
+    for other formats or a header that cannot be found."""
+    b = bytes(memoryview(data)[:33]) if not isinstance(data, np.ndarray) else data[:33].tobytes()
+    if b[:8] == b"\x89PNG\r\n\x1a\n" and len(b) >= 24 and b[12:16] == b"IHDR":
+        return int.from_bytes(b[16:20], "big"), int.from_bytes(b[20:24], "big")
+    if b[:2] != b"\xff\xd8":
+        return None
+    buf = data if isinstance(data, np.ndarray) else np.frombuffer(bytes(data), np.uint8)
+    i, n = 2, int(buf.size)
+    while i + 9 <= n:
+        if buf[i] != 0xFF:
+            return None
+        marker = int(buf[i + 1])
+        if marker == 0xFF:
+            i += 1
+            continue
+        if marker == 0x01 or 0xD0 <= marker <= 0xD8:
+            i += 2
+            continue
+        if marker in _SOF_MARKERS:
+            height = (int(buf[i + 5]) << 8) | int(buf[i + 6])
+            width = (int(buf[i + 7]) << 8) | int(buf[i + 8])
+            return width, height
+        if marker == 0xDA:  # scan data before any frame header
+            return None
+        i += 2 + ((int(buf[i + 2]) << 8) | int(buf[i + 3]))
+    return None
+
+
+def _check_size(what: str, size: tuple[int, int] | None, expect: tuple[int, int] | None, claim: str) -> None:
+    """Refuse an image ``size`` (``(width, height)``) over the pixel limit or unlike ``expect``."""
+    if size is None:
+        return
+    w, h = size
+    limit = max_image_pixels()
+    if w * h > limit:
+        raise FrameError(
+            f"{what}: {claim} {w}x{h} pixels, more than the limit of {limit} (GAF_MAX_IMAGE_PIXELS); "
+            "the image is corrupt or far larger than a camera image"
+        )
+    if expect is not None and (w, h) != tuple(expect):
+        raise FrameError(f"{what}: {claim} {w}x{h}, the stream's first was {expect[0]}x{expect[1]}")
+
+
 _CHANNELS = {
     "rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "8uc1": 1, "8uc3": 3, "8uc4": 4,
     "rgb16": 3, "bgr16": 3, "rgba16": 4, "bgra16": 4, "mono16": 1, "16uc1": 1, "16uc3": 3,
@@ -171,10 +238,12 @@ def jpeg_layout_of(msg: Any) -> tuple[int, int, str] | None:
     return None if "compresseddepth" in fmt else jpeg_layout(compressed_data(msg))
 
 
-def decode_image(msg: Any, kind: str, what: str = "image") -> np.ndarray:
+def decode_image(msg: Any, kind: str, what: str = "image", expect: tuple[int, int] | None = None) -> np.ndarray:
     """RGB ``uint8 (H, W, 3)`` of an Image/RawImage (``kind="image"``) or CompressedImage.
 
-    Raises :class:`FrameError` (naming ``what``) on a corrupt or unsupported frame.
+    Raises :class:`FrameError` (naming ``what``) on a corrupt or unsupported frame, and before decoding
+    when the header claims more than :func:`max_image_pixels` or a size other than ``expect``
+    (``(width, height)``, pixels).
     """
     import cv2
 
@@ -185,6 +254,7 @@ def decode_image(msg: Any, kind: str, what: str = "image") -> np.ndarray:
             raise FrameError(f"{what}: a compressedDepth stream is depth, not colour (map it as depth)")
         if data.size == 0:
             raise FrameError(f"{what}: empty compressed image")
+        _check_size(what, compressed_size(data), expect, "the header claims")
         if data.size > 3 and data[0] == 0xFF and data[1] == 0xD8:
             # JPEG is always 8-bit: let libjpeg write RGB directly (no BGR pass, about 10 % faster);
             # EXIF orientation is ignored, as IMREAD_UNCHANGED does (K describes the stored pixels).
@@ -203,6 +273,7 @@ def decode_image(msg: Any, kind: str, what: str = "image") -> np.ndarray:
             return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
         # OpenCV decodes to BGR whatever the format string says ("rgb8; jpeg compressed bgr8").
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    _check_size(what, _raw_size(msg), expect, "the message is")
     px, enc = _raw_pixels(msg, what)
     if px.dtype == np.uint16:
         px = (px >> 8).astype(np.uint8)
@@ -236,11 +307,17 @@ def decode_image(msg: Any, kind: str, what: str = "image") -> np.ndarray:
     raise FrameError(f"{what}: image encoding {enc!r} is not supported")
 
 
-def decode_depth(msg: Any, kind: str, what: str = "depth") -> np.ndarray:
+def _raw_size(msg: Any) -> tuple[int, int]:
+    """``(width, height)`` fields of a raw image message."""
+    return int(_get(msg, "width", default=0)), int(_get(msg, "height", default=0))
+
+
+def decode_depth(msg: Any, kind: str, what: str = "depth", expect: tuple[int, int] | None = None) -> np.ndarray:
     """Depth ``uint16 (H, W)`` (mm, as recorded) or ``float32 (H, W)`` (m) of a depth stream.
 
     Handles raw ``16UC1`` / ``mono16`` / ``32FC1``, 16-bit PNG and ``compressedDepth`` (a 12-byte
-    header before the PNG: int32 format, then two float32 quantisation parameters).
+    header before the PNG: int32 format, then two float32 quantisation parameters). Like
+    :func:`decode_image`, a header over the pixel limit or unlike ``expect`` is refused before decoding.
     """
     import cv2
 
@@ -253,6 +330,7 @@ def decode_depth(msg: Any, kind: str, what: str = "depth") -> np.ndarray:
                 raise FrameError(f"{what}: compressedDepth message shorter than its 12-byte header")
             header = np.frombuffer(data[:12].tobytes(), dtype="<i4,<f4,<f4")[0]
             data = data[12:]
+        _check_size(what, compressed_size(data), expect, "the header claims")
         img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
         if img is None or img.ndim != 2:
             raise FrameError(f"{what}: corrupt depth image ({data.size} bytes)")
@@ -266,6 +344,7 @@ def decode_depth(msg: Any, kind: str, what: str = "depth") -> np.ndarray:
         if img.dtype != np.uint16:
             raise FrameError(f"{what}: depth PNG is {img.dtype}, expected 16-bit")
         return img
+    _check_size(what, _raw_size(msg), expect, "the message is")
     px, enc = _raw_pixels(msg, what)
     if enc in ("16uc1", "mono16"):
         return np.ascontiguousarray(px[..., 0])
@@ -428,17 +507,20 @@ def parse_joint_state(msg: Any, msgtype: str) -> tuple[int, list[str], np.ndarra
 
 
 def parse_pose(msg: Any, msgtype: str) -> Transform:
-    """``T_frame_from_child`` of a ``PoseStamped``, ``TransformStamped`` or ``foxglove.PoseInFrame``
-    (child named ``""`` for poses)."""
+    """``T_frame_from_child`` of a ``PoseStamped``, ``TransformStamped``, ``foxglove.PoseInFrame``,
+    ``nav_msgs/Odometry`` or ``PoseWithCovarianceStamped`` (child named ``""`` for poses; the
+    ``child_frame_id`` of an odometry message)."""
     if msgtype == "geometry_msgs/msg/TransformStamped":
         return _transform_stamped(msg)
     pose = _get(msg, "pose")
+    if _get(pose, "pose") is not None:  # PoseWithCovariance (Odometry, PoseWithCovarianceStamped)
+        pose = _get(pose, "pose")
     header = _get(msg, "header")
     frame = _get(header, "frame_id") if header is not None else _get(msg, "frame_id")
     return Transform(
         stamp_ns=stamp_ns(msg),
         parent=_frame_id(frame),
-        child="",
+        child=_frame_id(_get(msg, "child_frame_id")),
         t=_vec(_get(pose, "position"), ("x", "y", "z")),
         q=_vec(_get(pose, "orientation"), ("x", "y", "z", "w")),
     )

@@ -72,6 +72,12 @@ def is_recording_path(path: Path) -> bool:
     return path.suffix.lower() in (".bag", ".mcap", ".db3")
 
 
+def same_layout(a: str, b: str) -> bool:
+    """Whether two message types of one topic share their wire layout (same ROS 1 md5, or the same
+    definition text), so that one decoder reads both: ``tf/tfMessage`` and ``tf2_msgs/TFMessage``."""
+    return bool(a) and a == b
+
+
 def _remedy() -> str:
     return "check that the file is complete (re-copy it) or re-record it"
 
@@ -292,6 +298,7 @@ class _RosbagsRecording(Recording):
                             meta[(sc.topic, sc.msgtype)] = mc._replace(msgdef=sc.msgdef)
                 conns = list(meta.values())
         self._fallback: dict[str, Any] = {}
+        layouts: dict[str, str] = {}  # topic -> its first type's wire layout (md5, or definition text)
         for c in conns:
             msgtype = normalize_type(c.msgtype)
             fmt = c.msgdef.format.name.lower()
@@ -305,12 +312,14 @@ class _RosbagsRecording(Recording):
                     pass
             if enc != "cdr" and not ros1:
                 problem = f"serialization format {enc!r} is not supported"
+            layout = (c.digest if ros1 else "") or c.msgdef.data.strip()
             if c.topic in topics:
                 t = topics[c.topic]
                 t.count += c.msgcount
-                if t.msgtype != msgtype:
+                if t.msgtype != msgtype and not same_layout(layouts[c.topic], layout):
                     t.problem = f"carries two types ({t.msgtype}, {msgtype})"
                 continue
+            layouts[c.topic] = layout
             topics[c.topic] = TopicInfo(c.topic, msgtype, int(c.msgcount), enc, problem)
         for t in topics.values():
             if t.problem:
@@ -412,6 +421,7 @@ class _McapRecording(Recording):
         ros1_types = _Types(ros1=True)
         cdr_types = _Types(ros1=False)
         proto = None
+        layouts: dict[str, str] = {}  # topic -> its first schema's definition text
         for cid, ch in sorted(summary.channels.items()):
             schema = summary.schemas.get(ch.schema_id)
             sname = schema.name if schema else ""
@@ -447,11 +457,13 @@ class _McapRecording(Recording):
                 problem = f"message encoding {menc!r} with schema encoding {senc!r} is not supported"
             n = int(counts.get(cid, 0))
             self._channel_topic[cid] = ch.topic
+            layout = f"{menc}:{text.strip()}" if text.strip() else ""
             if ch.topic in topics:
                 topics[ch.topic].count += n
-                if topics[ch.topic].msgtype != msgtype:
+                if topics[ch.topic].msgtype != msgtype and not same_layout(layouts[ch.topic], layout):
                     topics[ch.topic].problem = f"carries two types ({topics[ch.topic].msgtype}, {msgtype})"
                 continue
+            layouts[ch.topic] = layout
             topics[ch.topic] = TopicInfo(ch.topic, msgtype, n, enc, problem)
             if decoder is not None and problem is None:
                 self._decoders[ch.topic] = decoder

@@ -24,6 +24,7 @@ __all__ = [
     "hold",
     "interpolate",
     "interpolate_poses",
+    "overlap_hint",
     "synchronise",
 ]
 
@@ -229,3 +230,27 @@ def error_summary(errors_s: np.ndarray) -> dict[str, float]:
         "p95": float(np.percentile(e, 95)),
         "max": float(e.max()),
     }
+
+
+def overlap_hint(
+    stamps: Mapping[str, np.ndarray], reference: str, offsets_ns: Mapping[str, int] | None = None
+) -> str:
+    """For cameras whose stamp spans do not overlap the reference camera's: the measured offset of
+    each (its first stamp minus the reference's, s) and the ``time_offset`` (s) that would align their
+    starts, given the ``offsets_ns`` already added to ``stamps``; ``""`` when every camera overlaps."""
+    ref = np.asarray(stamps.get(reference, ()), dtype=np.int64)
+    if ref.size == 0:
+        return ""
+    parts = []
+    for cam, st in stamps.items():
+        st = np.asarray(st, dtype=np.int64)
+        if cam == reference or st.size == 0:
+            continue
+        if st.max() < ref.min() or st.min() > ref.max():
+            offset_ns = int(st.min()) - int(ref.min())
+            fix_s = (int((offsets_ns or {}).get(cam, 0)) - offset_ns) / 1e9
+            parts.append(
+                f"camera {cam} starts {offset_ns / 1e9:+.3f} s from {reference} (no common time); "
+                f"set cameras.{cam}.time_offset: {fix_s:.3f} to align their starts"
+            )
+    return "; ".join(parts)

@@ -148,7 +148,10 @@ class TFBuffer:
         return (lo, hi) if dynamic else None
 
     def _chain_frames(self, target: str, source: str) -> list[str]:
-        """Frames whose edge-to-parent lies on the path between ``target`` and ``source``."""
+        """Frames whose edge-to-parent lies on the path between ``target`` and ``source`` (none when
+        they are the same frame, which then need not be in the tree: a camera at the world origin)."""
+        if target == source:
+            return []
         for f in (target, source):
             if f not in self._edges and f not in self.frames:
                 raise TFError(
@@ -198,6 +201,9 @@ class TFBuffer:
         scalar = np.ndim(times_ns) == 0
         times = np.atleast_1d(np.asarray(times_ns, dtype=np.int64))
         n = times.shape[0]
+        if target == source:  # identity, whether or not the frame is in the tree
+            eye = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+            return eye[0] if scalar else eye
         self._chain_frames(target, source)  # validates connectivity
         up_t = self.path_to_root(target)
         up_s = self.path_to_root(source)

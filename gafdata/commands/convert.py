@@ -32,13 +32,26 @@ def _converters() -> list:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from gafdata.commands import positive_int
+
     p.add_argument(
         "inputs", nargs="+", help="demo folder, recording file(s)/bag folder(s), or LeRobot dataset"
     )
     p.add_argument("--out", required=True, type=Path, help="output dataset folder (must not exist)")
-    p.add_argument("--dt-frames", type=int, default=None, help="default Δt in frames (default 8)")
-    p.add_argument("--images", action="store_true", help="store images losslessly (PNG) instead of AV1 video")
-    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.add_argument("--dt-frames", type=positive_int, default=None, help="default Δt in frames (default 8)")
+    p.add_argument(
+        "--images", action="store_true", help="store images losslessly (PNG) instead of video (see --vcodec)"
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace --out if it is a dataset gafdata wrote (never an input, a file or another folder)",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="discard a kept partial conversion (.NAME.partial beside --out) instead of refusing to start over",
+    )
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     p.add_argument(
         "--source-kind",
@@ -51,9 +64,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         mod.add_arguments(group)
 
 
+#: Options whose values are files the conversion reads (besides the positional inputs).
+INPUT_OPTIONS = ("mapping", "calibration", "urdf")
+
+
 def run(args: argparse.Namespace) -> int:
     from gafdata.errors import ConversionError
+    from gafdata.writer import check_output, check_partial
 
+    read = [*args.inputs, *(v for v in (getattr(args, o, None) for o in INPUT_OPTIONS) if v)]
+    check_output(args.out, read, overwrite=args.overwrite)  # before any converter reads or writes
+    check_partial(args.out, resume=getattr(args, "resume", False), force=args.force)
     mods = _converters()
     if args.source_kind:
         chosen = [m for m in mods if args.source_kind == m.KIND]

@@ -1,12 +1,41 @@
 """``gafdata push``, ``gafdata pull``, ``gafdata push-model``: share datasets and checkpoints on the Hub.
 
-The endpoint and token are read the Hub's way (``HF_ENDPOINT``, ``HF_TOKEN``, ``hf auth login``).
+The endpoint and token are read the Hub's way (``HF_ENDPOINT``, ``HF_TOKEN``, ``hf auth login``); every
+request times out after ``GAF_HUB_TIMEOUT`` seconds of silence (see :mod:`gafdata.hub`). Ctrl-C ends the
+command at once, without waiting for uploads or downloads in flight: nothing is committed.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
+import os
+import sys
+from collections.abc import Callable
 from pathlib import Path
+
+
+def _exit_at_once_on_interrupt(name: str, what: str) -> Callable:
+    """Wrap a command so that Ctrl-C prints one line and ends the process at once, instead of waiting for
+    ``huggingface_hub``'s transfer threads (stuck on a stalled server they would hold the exit)."""
+
+    def wrap(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+        @functools.wraps(run)
+        def wrapper(args: argparse.Namespace) -> int:
+            try:
+                return run(args)
+            except KeyboardInterrupt:
+                from gafdata.hub import interrupted_in_flight
+
+                if not interrupted_in_flight():
+                    raise  # nothing holds the exit: the CLI reports the interrupt as usual
+                print(f"gafdata {name}: interrupted; {what}", file=sys.stderr, flush=True)
+                sys.stdout.flush()
+                os._exit(130)
+
+        return wrapper
+
+    return wrap
 
 
 def _add_push(p: argparse.ArgumentParser) -> None:
@@ -21,6 +50,7 @@ def _add_push(p: argparse.ArgumentParser) -> None:
     )
 
 
+@_exit_at_once_on_interrupt("push", "nothing was committed")
 def _run_push(args: argparse.Namespace) -> int:
     from gafdata.hub import push_dataset
 
@@ -41,9 +71,10 @@ def _add_pull(p: argparse.ArgumentParser) -> None:
     p.add_argument("repo_id", help="dataset repo on the Hub, USER/NAME")
     p.add_argument("--out", required=True, type=Path, help="folder to create (must not exist)")
     p.add_argument("--revision", default=None, help="branch, tag or commit (default main)")
-    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it is a gaf dataset")
 
 
+@_exit_at_once_on_interrupt("pull", "nothing was written")
 def _run_pull(args: argparse.Namespace) -> int:
     from gafdata.hub import pull_dataset
 
@@ -72,6 +103,7 @@ def _add_push_model(p: argparse.ArgumentParser) -> None:
     )
 
 
+@_exit_at_once_on_interrupt("push-model", "nothing was committed")
 def _run_push_model(args: argparse.Namespace) -> int:
     from gafdata.hub import push_model
 

@@ -10,10 +10,12 @@ HELP = "episodes, frames, pairs, fps, dt_frames, cameras and features of a frame
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from gafdata.commands import positive_int
+
     p.add_argument("dataset", type=Path, help="dataset folder")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
     p.add_argument(
-        "--dt-frames", type=int, default=None, help="count pairs at this Δt (default: the dataset's)"
+        "--dt-frames", type=positive_int, default=None, help="count pairs at this Δt (default: the dataset's)"
     )
 
 

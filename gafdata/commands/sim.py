@@ -10,12 +10,14 @@ HELP = "record scripted-expert demos of a PyBullet task (state logs + scene mani
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from gafdata.commands import positive_int
+
     p.add_argument("--task", required=True, help="task name (see `gafdata tasks`)")
     p.add_argument("--episodes", type=int, default=1, help="number of episodes (seeds S, S+1, ...)")
     p.add_argument("--out", required=True, type=Path, help="output demo folder")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode (default 0)")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
-    p.add_argument("--fps", type=int, default=10, help="frame rate of the control loop and the dataset")
+    p.add_argument("--fps", type=positive_int, default=10, help="frame rate of the control loop and the dataset")
     p.add_argument("--size", default="128x128", help="camera image size WIDTHxHEIGHT recorded in the rig")
     p.add_argument("--novel", type=int, default=4, help="number of novel-view cameras in the rig")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it is not empty")

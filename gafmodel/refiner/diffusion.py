@@ -4,6 +4,9 @@ Action parameterisation (notes §1): per horizon step s the relative pose
 ``T_ee_from_target[s] = inv(T_world_from_ee(t)) @ T_world_from_target[s]`` in the current end-effector
 frame, as translation (m) and rotation vector (rad), min/max normalised to [-1, 1] with symmetric ranges
 ``[-translation_range, translation_range]`` and ``[-rotation_range, rotation_range]``: a 6-d vector.
+With ``action_low``/``action_high`` (per dimension, e.g. from the dataset's own chunks:
+:func:`relative_action_bounds`) each dimension is instead mapped from its own ``[low, high]`` to
+[-1, 1], so the sampling noise is sized to how far each axis really moves.
 Gripper open/close is a separate per-step Bernoulli (BCE on the commanded opening in [0, 1]).
 
 Training (:meth:`ActionRefiner.loss`): noise the ground-truth action at a random timestep of diffusers'
@@ -16,13 +19,18 @@ Sampling (:meth:`ActionRefiner.sample`): from an init action noised to an interm
 (``init_noise_level``), or from pure noise when there is none, run ``num_inference_steps`` DDIM steps; each
 step moves the rendered points by the predicted ``D``, recovers each step's pose by a rigid fit
 (:func:`gafmodel.init_action.rigid_transform`) and hands it to the scheduler as the predicted clean
-sample. Steps whose gripper is seen by no camera fall back to the ``eps`` prediction.
+sample. Steps whose gripper is seen by no camera fall back to the ``eps`` prediction
+``(x - sqrt(1 - a) eps) / sqrt(a)``, but only where ``a = alpha_bar(t)`` is at least
+:data:`MIN_ALPHA_BAR_EPS` (it amplifies the network's error by ``1 / sqrt(a)``: about 1000x at t = 49);
+below that they keep the previous step's estimate (the init action at the first step, or 0, i.e. hold
+still, from pure noise).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -34,6 +42,9 @@ from gafmodel.geometry import invert_transform, make_transform, matrix_to_rotvec
 from gafmodel.init_action import rigid_transform
 from gafmodel.refiner.guidance import Guidance, render_guidance
 from gafmodel.refiner.network import RefinerTransformer
+
+MIN_ALPHA_BAR_EPS = 0.2
+"""Smallest ``alpha_bar(t)`` at which the eps prediction is turned into a clean sample (<= 2.2x gain)."""
 
 REFINER_PRESETS: dict[str, dict[str, Any]] = {
     "tiny": dict(dim=128, depth=2, heads=4, image_size=(64, 64), patch=16),
@@ -59,6 +70,8 @@ class RefinerConfig:
         mesh: gripper mesh for the guidance (``collision`` or ``visual``).
         x0_source: what each DDIM step takes as the clean sample: ``points`` (the paper: rigid fit of the
             points moved by ``D``) or ``eps`` (from the predicted noise; an ablation).
+        action_low, action_high: per-dimension bounds (translation m x 3, rotation vector rad x 3) of the
+            relative action mapped to [-1, 1]; None uses the symmetric ranges above.
     """
 
     n_cameras: int = 3
@@ -77,6 +90,8 @@ class RefinerConfig:
     loss_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     mesh: str = "collision"
     x0_source: str = "points"
+    action_low: tuple[float, ...] | None = None
+    action_high: tuple[float, ...] | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -88,6 +103,16 @@ class RefinerConfig:
             raise ValueError("num_inference_steps must be in [1, num_train_timesteps]")
         if self.x0_source not in ("points", "eps"):
             raise ValueError(f"x0_source must be 'points' or 'eps', got {self.x0_source!r}")
+        if (self.action_low is None) != (self.action_high is None):
+            raise ValueError("action_low and action_high go together")
+        if self.action_low is not None and self.action_high is not None:
+            self.action_low = tuple(float(v) for v in self.action_low)
+            self.action_high = tuple(float(v) for v in self.action_high)
+            if len(self.action_low) != 6 or len(self.action_high) != 6:
+                raise ValueError("action_low and action_high need 6 values (translation m, rotation vector rad)")
+            if any(not h > lo for lo, h in zip(self.action_low, self.action_high, strict=True)):
+                raise ValueError(f"action_high must exceed action_low per dimension, got {self.action_low} "
+                                 f"and {self.action_high}")  # fmt: skip
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> RefinerConfig:
@@ -100,16 +125,64 @@ class RefinerConfig:
         return asdict(self)
 
 
-def encode_relative(T_ee_from_target: Tensor, translation_range: float, rotation_range: float) -> Tensor:
+def _affine(
+    translation_range: float,
+    rotation_range: float,
+    low: Sequence[float] | None,
+    high: Sequence[float] | None,
+    like: Tensor,
+) -> tuple[Tensor, Tensor]:
+    """Centre and half-range ``(6,)`` of the map ``x = (v - centre) / half``."""
+    if low is None or high is None:
+        half = like.new_tensor([translation_range] * 3 + [rotation_range] * 3)
+        return torch.zeros_like(half), half
+    lo, hi = like.new_tensor(list(low)), like.new_tensor(list(high))
+    return (lo + hi) / 2, (hi - lo) / 2
+
+
+def encode_relative(
+    T_ee_from_target: Tensor,
+    translation_range: float,
+    rotation_range: float,
+    low: Sequence[float] | None = None,
+    high: Sequence[float] | None = None,
+) -> Tensor:
     """Normalised 6-d actions ``(..., 6)`` from relative poses ``(..., 4, 4)``."""
-    t = T_ee_from_target[..., :3, 3] / translation_range
-    r = matrix_to_rotvec(T_ee_from_target[..., :3, :3]) / rotation_range
-    return torch.cat([t, r], dim=-1)
+    v = torch.cat([T_ee_from_target[..., :3, 3], matrix_to_rotvec(T_ee_from_target[..., :3, :3])], dim=-1)
+    c, h = _affine(translation_range, rotation_range, low, high, v)
+    return (v - c) / h
 
 
-def decode_relative(x: Tensor, translation_range: float, rotation_range: float) -> Tensor:
+def decode_relative(
+    x: Tensor,
+    translation_range: float,
+    rotation_range: float,
+    low: Sequence[float] | None = None,
+    high: Sequence[float] | None = None,
+) -> Tensor:
     """Relative poses ``(..., 4, 4)`` from normalised 6-d actions ``(..., 6)``."""
-    return make_transform(rotvec_to_matrix(x[..., 3:] * rotation_range), x[..., :3] * translation_range)
+    c, h = _affine(translation_range, rotation_range, low, high, x)
+    v = x * h + c
+    return make_transform(rotvec_to_matrix(v[..., 3:]), v[..., :3])
+
+
+def relative_action_bounds(
+    T_ee_from_target: Tensor, quantile: float = 0.01, margin: float = 1.2, min_half: tuple[float, float] = (0.01, 0.05)
+) -> tuple[list[float], list[float]]:
+    """Per-dimension ``(low, high)`` of relative actions ``(N, 4, 4)`` for ``action_low``/``action_high``.
+
+    The ``quantile`` and ``1 - quantile`` quantiles of translation (m) and rotation vector (rad) per
+    axis, widened by ``margin`` about their centre, with half-ranges of at least ``min_half`` (m, rad)
+    so an axis that never moves still gets room.
+    """
+    v = torch.cat([T_ee_from_target[..., :3, 3], matrix_to_rotvec(T_ee_from_target[..., :3, :3])], dim=-1)
+    v = v.reshape(-1, 6).double()
+    lo = torch.quantile(v, quantile, dim=0)
+    hi = torch.quantile(v, 1 - quantile, dim=0)
+    c = (lo + hi) / 2
+    floor = torch.tensor([min_half[0]] * 3 + [min_half[1]] * 3, dtype=v.dtype)
+    half = torch.maximum((hi - lo) / 2 * margin, floor)
+    return (c - half).tolist(), (c + half).tolist()
 
 
 def make_scheduler(config: RefinerConfig) -> Any:
@@ -165,11 +238,13 @@ class ActionRefiner(nn.Module):
     # -- parameterisation -------------------------------------------------------------------------
     def encode(self, T_ee_from_target: Tensor) -> Tensor:
         """``(B, S, 4, 4)`` relative poses -> ``(B, S, 6)`` normalised actions."""
-        return encode_relative(T_ee_from_target, self.config.translation_range, self.config.rotation_range)
+        c = self.config
+        return encode_relative(T_ee_from_target, c.translation_range, c.rotation_range, c.action_low, c.action_high)
 
     def decode(self, x: Tensor) -> Tensor:
         """``(B, S, 6)`` normalised actions -> ``(B, S, 4, 4)`` relative poses."""
-        return decode_relative(x, self.config.translation_range, self.config.rotation_range)
+        c = self.config
+        return decode_relative(x, c.translation_range, c.rotation_range, c.action_low, c.action_high)
 
     def guidance(self, inp: RefinerInputs, T_ee_from_candidate: Tensor, opening: Tensor) -> Guidance:
         return render_guidance(
@@ -303,7 +378,8 @@ class ActionRefiner(nn.Module):
             x0 = self.encode(T_ee_from_init.float())
             x = self.scheduler.add_noise(x0, noise, torch.full((B,), steps[0], dtype=torch.long, device=dev))
         p_open = inp.opening[:, None].expand(B, S).float()
-        x0_hat = x
+        # The clean estimate before the first step: the init action, or hold still (0) from pure noise.
+        x0_hat = torch.zeros_like(x) if T_ee_from_init is None else self.encode(T_ee_from_init.float())
         for t in steps:
             t0 = time.perf_counter()
             T_noisy = self.decode(x)
@@ -317,8 +393,11 @@ class ActionRefiner(nn.Module):
             else:
                 T_fit, ok = T_noisy, torch.zeros(B, S, dtype=torch.bool, device=dev)
             ab = self.scheduler.alphas_cumprod[t].to(x.dtype)
-            x0_eps = (x - (1 - ab).sqrt() * eps_hat) / ab.sqrt()
-            x0_hat = torch.where(ok[..., None], self.encode(T_fit), x0_eps)
+            if float(ab) >= MIN_ALPHA_BAR_EPS:
+                fallback = (x - (1 - ab).sqrt() * eps_hat) / ab.sqrt()
+            else:  # 1/sqrt(ab) would amplify the eps error: keep the previous estimate
+                fallback = x0_hat
+            x0_hat = torch.where(ok[..., None], self.encode(T_fit), fallback)
             x = self.scheduler.step(x0_hat, t, x).prev_sample
             p_open = torch.sigmoid(g_logit)
             tm["denoise"] = tm.get("denoise", 0.0) + time.perf_counter() - t1

@@ -15,6 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from gafdata.calibration import resize_K  # the one owner of K under resizing (re-exported here)
 from gafmodel.gripper import render_gripper
 
 
@@ -39,18 +40,6 @@ class Guidance:
         """``(B, C, S, 4 + K - 3, h, w)``: guidance RGB, the mask, and any extra background channels."""
         extra = self.background[:, :, None, 3:].expand(-1, -1, self.rgb.shape[2], -1, -1, -1)
         return torch.cat([self.rgb, self.mask[:, :, :, None].to(self.rgb.dtype), extra], dim=3)
-
-
-def resize_K(K: Tensor, in_hw: tuple[int, int], out_hw: tuple[int, int]) -> Tensor:
-    """Intrinsics ``(..., 3, 3)`` of an image resized from ``in_hw`` to ``out_hw`` (pixel centres at
-    integer coordinates: ``u' = (u + 0.5) * s - 0.5``)."""
-    sy, sx = out_hw[0] / in_hw[0], out_hw[1] / in_hw[1]
-    S = torch.tensor(
-        [[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]],
-        dtype=K.dtype,
-        device=K.device,
-    )
-    return S @ K
 
 
 def render_guidance(

@@ -13,6 +13,8 @@ Fields a user will most likely change:
   dataset's width), ``"inputs"`` (front_left, front_right, wrist only: faster, calibration 75 floats)
   or a comma-separated list.
 - ``episode_length``: step limit at 10 fps (default: the task's own limit).
+- ``clip_log``: a JSON-lines file that receives, per finished episode, how many of its actions were
+  clipped to the workspace box (``lerobot-eval`` itself keeps only ``is_success`` of the env's info).
 """
 
 from __future__ import annotations
@@ -38,7 +40,8 @@ class GafPybulletEnvConfig(EnvConfig):
     n_novel: number of novel-view cameras in the rig. privileged: also return the task's placement
     parameters as ``environment_state``. terminate_on_success: end an episode when it succeeds.
     placement: fixed placement parameters "x,y,yaw" (m, m, rad, world frame; ``nan`` keeps one seeded)
-    instead of the seeded random placement, for spatial-generalisation grids.
+    instead of the seeded random placement, for spatial-generalisation grids. clip_log: JSON-lines
+    file for per-episode clipped-action counts (``{"task", "seed", "steps", "clipped_steps"}``), or None.
     """
 
     task: str | None = "push_button"
@@ -51,6 +54,7 @@ class GafPybulletEnvConfig(EnvConfig):
     privileged: bool = False
     terminate_on_success: bool = True
     placement: str | None = None
+    clip_log: str | None = None
     render_mode: str = "rgb_array"
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
@@ -100,6 +104,7 @@ class GafPybulletEnvConfig(EnvConfig):
             "render_mode": self.render_mode,
             "fps": self.fps,
             "placement": self.placement,
+            "clip_log": self.clip_log,
         }
 
     def create_envs(

@@ -57,8 +57,19 @@ class GafConfig(PreTrainedConfig):
         calibration_names: element names of ``observation.calibration`` (filled from the dataset).
         num_train_timesteps, num_inference_steps: DDIM schedule (paper 50 / 3).
         init_noise_level: fraction of the schedule at which sampling starts from the init action.
+        action_norm: how the refiner maps relative actions to [-1, 1]: ``dataset`` (per dimension, from
+            the 1-99 % quantiles of the training dataset's own chunks, widened by 20 %, computed once when
+            the refiner stage starts and stored in ``action_low``/``action_high``; like LeRobot's stats,
+            from every episode of the dataset) or ``fixed`` (``translation_range``/``rotation_range``).
+        action_low, action_high: the per-dimension bounds (translation m x 3, rotation vector rad x 3);
+            filled by ``action_norm=dataset``, or given by hand.
+        refiner_ema_decay: decay of the EMA of the refiner's weights that sampling uses (0: no EMA).
         translation_range (m), rotation_range (rad): min/max bounds of the relative action.
-        guidance_gaf_render: add GAF's render of the future scene to every guidance image.
+        guidance_gaf_render: add a GAF render (3 channels) to every guidance image.
+        guidance_gaf_time: which GAF render: ``now`` (the paper: the gripper guidance is painted on
+            GAF's current renders) or ``future`` (the predicted scene at t + dt; the previous default).
+        guidance_real_cameras: guidance cameras whose GAF channel holds the real image instead of a
+            render (the paper uses the real wrist image: GAF's Gaussians come from the static views).
         guidance_mesh: gripper mesh used for guidance (``collision``: fast, ``visual``: detailed).
         refiner_image_size: side (px) of the guidance images; None = the size preset's (tiny 64, base and
             large 128), capped at the camera resolution. A multiple of 16.
@@ -71,6 +82,11 @@ class GafConfig(PreTrainedConfig):
         prior_plane_height: world z (m) of the table plane used as the starting surface (our PyBullet
             scenes: 0.0); None starts from a constant depth instead.
         lpips_weight: LPIPS (VGG) weight of the world-model loss (paper 0.05; skipped if weights absent).
+        motion_supervision: add the gripper terms of ``gafmodel.motion_supervision`` to the world-model
+            loss (not in the paper, which is ``false``): they use the recorded end-effector states at t and
+            t + dt, the calibration and the gripper mesh, and teach the motion head the gripper's motion.
+        loss_gripper_flow, loss_gripper_depth, loss_gripper_future: their weights (flow and depth are L1
+            in m, future an MSE over the gripper's pixels at t + dt).
         loss_pyramid: box sizes (px) at which the world-model MSE is summed (``[1]``: the paper's plain
             MSE; ``[1, 2, 4, 8]`` widens the basin of the geometry from scratch, see ``gafmodel.losses``).
         render_backend: renderer backend for GAF (``auto``: gsplat on CUDA, torch otherwise).
@@ -95,9 +111,15 @@ class GafConfig(PreTrainedConfig):
     num_train_timesteps: int = 50
     num_inference_steps: int = 3
     init_noise_level: float = 0.5
+    refiner_ema_decay: float = 0.995
+    action_norm: str = "dataset"
+    action_low: list[float] | None = None
+    action_high: list[float] | None = None
     translation_range: float = 0.15
     rotation_range: float = 0.8
     guidance_gaf_render: bool = False
+    guidance_gaf_time: str = "now"
+    guidance_real_cameras: list[str] = field(default_factory=lambda: ["wrist"])
     guidance_mesh: str = "collision"
     refiner_image_size: int | None = None
     refiner_x0_source: str = "points"
@@ -105,6 +127,10 @@ class GafConfig(PreTrainedConfig):
     prior_plane_height: float | None = None
     lpips_weight: float = 0.05
     loss_pyramid: list[int] = field(default_factory=lambda: [1])
+    motion_supervision: bool = True
+    loss_gripper_flow: float = 1.0
+    loss_gripper_depth: float = 0.1
+    loss_gripper_future: float = 1.0
     render_backend: str = "auto"
     render_background: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0])
     optimizer_lr: float | None = None
@@ -143,14 +169,32 @@ class GafConfig(PreTrainedConfig):
             raise ValueError("policy.input_cameras must name at least one camera")
         if self.stage == "world_model" and not self.use_world_model:
             raise ValueError("policy.use_world_model=false only makes sense with policy.stage=refiner")
+        if self.action_norm not in ("dataset", "fixed"):
+            raise ValueError(f"policy.action_norm must be 'dataset' or 'fixed', got {self.action_norm!r}")
+        if not 0 <= self.refiner_ema_decay < 1:
+            raise ValueError(f"policy.refiner_ema_decay must be in [0, 1), got {self.refiner_ema_decay}")
         if not 0 < self.init_noise_level <= 1:
             raise ValueError(f"policy.init_noise_level must be in (0, 1], got {self.init_noise_level}")
         if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
             raise ValueError("policy.num_inference_steps must be in [1, policy.num_train_timesteps]")
         if self.refiner_x0_source not in ("points", "eps"):
             raise ValueError(f"policy.refiner_x0_source must be 'points' or 'eps', got {self.refiner_x0_source!r}")
+        if self.guidance_gaf_time not in ("now", "future"):
+            raise ValueError(f"policy.guidance_gaf_time must be 'now' or 'future', got {self.guidance_gaf_time!r}")
+        bad = {k: v for k, v in self.gripper_loss_weights().items() if not v >= 0}
+        if bad:
+            raise ValueError(f"policy gripper loss weights must be >= 0, got {bad}")
         if self.guidance_mesh not in ("collision", "visual"):
             raise ValueError(f"policy.guidance_mesh must be 'collision' or 'visual', got {self.guidance_mesh!r}")
+
+    def gripper_loss_weights(self) -> dict[str, float]:
+        """``GafLoss`` keyword arguments of the motion supervision (all 0 without ``motion_supervision``)."""
+        on = self.motion_supervision
+        return {
+            "gripper_flow_weight": self.loss_gripper_flow if on else 0.0,
+            "gripper_depth_weight": self.loss_gripper_depth if on else 0.0,
+            "gripper_future_weight": self.loss_gripper_future if on else 0.0,
+        }
 
     # -- LeRobot hooks -------------------------------------------------------------------------------
     @property

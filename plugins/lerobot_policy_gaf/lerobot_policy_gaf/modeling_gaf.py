@@ -7,6 +7,7 @@ t and t + dt, ``(B, 2, ...)``, with ``<key>_is_pad (B, 2)``; stage ``refiner`` h
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import logging
@@ -25,7 +26,7 @@ from gafdata.errors import GafDataError
 from gafmodel.config import GafModelConfig
 from gafmodel.geometry import invert_transform, matrix_to_pose, pose_to_matrix
 from gafmodel.gripper import render_gripper
-from gafmodel.init_action import init_action
+from gafmodel.init_action import init_action, predicted_opening
 from gafmodel.refiner.diffusion import (
     REFINER_PRESETS,
     ActionRefiner,
@@ -47,21 +48,11 @@ class WorldModelNotFoundError(GafDataError):
 
 
 def calibration_layout(names: list[str]) -> dict[str, tuple[list[int], list[int]]]:
-    """Per camera, the indices of its 9 K and 16 T values in ``observation.calibration``."""
-    out: dict[str, tuple[list[int], list[int]]] = {}
-    idx = {n: i for i, n in enumerate(names)}
-    cams = [n[: -len(".K00")] for n in names if n.endswith(".K00")]
-    for cam in cams:
-        try:
-            k = [idx[f"{cam}.K{r}{c}"] for r in range(3) for c in range(3)]
-            t = [idx[f"{cam}.T{r}{c}"] for r in range(4) for c in range(4)]
-        except KeyError as e:
-            raise GafDataError(
-                f"observation.calibration: camera {cam!r} lacks element {e.args[0]!r}; "
-                "re-convert the dataset with gafdata"
-            ) from None
-        out[cam] = (k, t)
-    return out
+    """Per camera, the indices of its 9 K and 16 T values in ``observation.calibration``
+    (:func:`gafdata.calibration.calibration_layout`, the owner of the layout)."""
+    from gafdata.calibration import calibration_layout as layout
+
+    return layout(names)
 
 
 def _resolve_checkpoint(path: str) -> Path:
@@ -86,6 +77,32 @@ def _resolve_checkpoint(path: str) -> Path:
         ) from None
 
 
+def dataset_action_bounds(root: str | Path, horizon: int) -> tuple[list[float], list[float]]:
+    """Per-dimension bounds of the refiner's relative actions over every chunk of a gaf dataset.
+
+    For each frame t and step s < ``horizon`` in the same episode: ``inv(T_world_from_ee(t)) @
+    T_world_from_target(t + s)`` from ``observation.state`` and ``action``; bounds from
+    :func:`gafmodel.refiner.diffusion.relative_action_bounds`.
+    """
+    from gafdata.reader import GafDataset
+    from gafmodel.refiner.diffusion import relative_action_bounds
+
+    ds = GafDataset(root)
+    if ds.state is None or ds.action is None:
+        raise GafDataError(f"{root}: no observation.state / action columns; use --policy.action_norm=fixed")
+    state, action = torch.from_numpy(ds.state).double(), torch.from_numpy(ds.action).double()
+    T_state = pose_to_matrix(state[:, :3], state[:, 3:7])
+    T_action = pose_to_matrix(action[:, :3], action[:, 3:7])
+    rel = []
+    for ep in ds.episodes:
+        for s in range(min(horizon, ep.length)):
+            i = torch.arange(ep.start, ep.stop - s)
+            rel.append(invert_transform(T_state[i]) @ T_action[i + s])
+    if not rel:
+        raise GafDataError(f"{root}: no frames to compute action bounds from")
+    return relative_action_bounds(torch.cat(rel))
+
+
 class GafPolicy(PreTrainedPolicy):
     """GAF as a LeRobot policy (see :class:`GafConfig` for stages and ablations)."""
 
@@ -107,6 +124,13 @@ class GafPolicy(PreTrainedPolicy):
             self.gaf = GaussianActionField(GafModelConfig.preset(size))
         self.refiner: ActionRefiner | None = None
         if config.stage == "refiner":
+            if config.action_norm == "dataset" and config.action_low is None and dataset_meta is not None:
+                config.action_low, config.action_high = dataset_action_bounds(
+                    dataset_meta.root, config.n_action_steps
+                )
+                log.info("refiner action bounds from %s: low %s, high %s", dataset_meta.root,
+                         config.action_low, config.action_high)  # fmt: skip
+            norm = config.action_norm == "dataset" and config.action_low is not None
             _, H, W = config.image_shape
             side = config.refiner_image_size or REFINER_PRESETS[size]["image_size"][0]
             self.refiner = ActionRefiner(
@@ -123,8 +147,15 @@ class GafPolicy(PreTrainedPolicy):
                     init_noise_level=config.init_noise_level,
                     mesh=config.guidance_mesh,
                     x0_source=config.refiner_x0_source,
+                    action_low=tuple(config.action_low) if norm and config.action_low else None,
+                    action_high=tuple(config.action_high) if norm and config.action_high else None,
                 )
             )
+            # EMA of the refiner's weights, used for sampling (saved with the checkpoint).
+            self.refiner_ema: ActionRefiner | None = None
+            if config.refiner_ema_decay > 0:
+                self.refiner_ema = copy.deepcopy(self.refiner).requires_grad_(False)
+                self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
             if self.gaf is not None:
                 if not getattr(self._loading_pretrained, "active", False):
                     self._load_world_model()
@@ -274,7 +305,7 @@ class GafPolicy(PreTrainedPolicy):
                 f"{tuple(images.shape)}: is policy.observation_delta_indices in use?"
             )
         pair = split_pair(
-            {"images": images, "K": K, "T_cam_from_world": T},
+            {"images": images, "K": K, "T_cam_from_world": T, "state": batch[STATE_KEY]},
             all_cams,
             cfg.world_model_cameras,
             cfg.target_cameras,
@@ -291,8 +322,21 @@ class GafPolicy(PreTrainedPolicy):
         fut = torch.where(future_ok[:, None, None, None, None], rendered[:, 1], pair.targets[:, 1])
         rendered = torch.stack([rendered[:, 0], fut], dim=1)
         if self._loss_fn is None:
-            self._loss_fn = GafLoss(lpips_weight=cfg.lpips_weight, pyramid=tuple(cfg.loss_pyramid))
-        out = self._loss_fn(rendered, pair.targets, g.means)
+            self._loss_fn = GafLoss(
+                lpips_weight=cfg.lpips_weight, pyramid=tuple(cfg.loss_pyramid), **cfg.gripper_loss_weights()
+            )
+        gripper = None
+        if self._loss_fn.uses_gripper:
+            from gafmodel.motion_supervision import pair_gripper_targets
+
+            gripper = pair_gripper_targets(
+                pair, future_masks=self._loss_fn.gripper_weights["gripper_future"] > 0, mesh=cfg.guidance_mesh
+            )
+            # A padded future (past the episode's end) carries no motion to learn.
+            gripper.mask &= future_ok[:, None]
+            if gripper.future_masks is not None:
+                gripper.future_masks &= future_ok[:, None, None, None]
+        out = self._loss_fn(rendered, pair.targets, g.means, g.delta_means, gripper)
         info = {k: float(v) for k, v in out.items() if k != "loss"}
         info["future_valid_fraction"] = float(future_ok.float().mean())
         return out["loss"], info
@@ -303,8 +347,30 @@ class GafPolicy(PreTrainedPolicy):
         T_world_from_ee, opening = self._ee(batch[STATE_KEY])
         return RefinerInputs(images, K, T, T_world_from_ee, opening)
 
+    @torch.no_grad()
+    def update_ema(self) -> None:
+        """Move the EMA refiner towards the trained one: ``decay = min(refiner_ema_decay, (1 + n) / (10 + n))``
+        after ``n`` updates (a short warm-up, as diffusion policies do). Called by each training forward,
+        so the EMA trails the optimizer by one step."""
+        if self.refiner_ema is None or self.refiner is None:
+            return
+        n = int(self.ema_updates)
+        decay = min(self.config.refiner_ema_decay, (1 + n) / (10 + n))
+        for p_ema, p in zip(self.refiner_ema.parameters(), self.refiner.parameters(), strict=True):
+            p_ema.lerp_(p.detach(), 1.0 - decay)
+        for b_ema, b in zip(self.refiner_ema.buffers(), self.refiner.buffers(), strict=True):
+            b_ema.copy_(b)
+        self.ema_updates += 1
+
+    @property
+    def sampling_refiner(self) -> ActionRefiner | None:
+        """The refiner used at inference: its EMA when there is one."""
+        return self.refiner_ema if self.refiner_ema is not None else self.refiner
+
     def _forward_refiner(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Any]]:
         assert self.refiner is not None
+        if self.training:
+            self.update_ema()
         inp = self._refiner_inputs(batch)
         if inp.images.dim() != 5:
             raise GafDataError(f"stage refiner takes observations at t only, got images {tuple(inp.images.shape)}")
@@ -329,39 +395,60 @@ class GafPolicy(PreTrainedPolicy):
         return self.gaf(images, K), K, T, images
 
     def _gaf_renders(self, batch: dict[str, Tensor], inp: RefinerInputs, gauss: Any = None) -> Tensor:
-        """GAF's future scene rendered into the guidance cameras, ``(B, C, 3, H, W)``.
+        """The guidance's GAF channel, ``(B, C, 3, H, W)``: GAF's scene rendered into each guidance camera,
+        at t (``guidance_gaf_time=now``, the paper) or t + dt (``future``), and the real image for the
+        cameras in ``guidance_real_cameras`` (the paper's wrist camera).
 
         ``gauss``: the output of :meth:`_gaussians` when already computed for this batch.
         """
+        cfg = self.config
         g, _, T_wm, _ = gauss if gauss is not None else self._gaussians(batch)
         T_cam_from_cam0 = inp.T_cam_from_world @ invert_transform(T_wm[:, 0])[:, None]
         H, W = inp.images.shape[-2:]
-        background = torch.tensor(self.config.render_background, dtype=inp.K.dtype, device=inp.K.device)
-        rgb, _, _ = g.future().render(
-            inp.K, T_cam_from_cam0, H, W, background=background, backend=self.config.render_backend
-        )
-        return rgb.permute(0, 1, 4, 2, 3).clamp(0, 1)
+        background = torch.tensor(cfg.render_background, dtype=inp.K.dtype, device=inp.K.device)
+        scene = g if cfg.guidance_gaf_time == "now" else g.future()
+        rgb, _, _ = scene.render(inp.K, T_cam_from_cam0, H, W, background=background, backend=cfg.render_backend)
+        out = rgb.permute(0, 1, 4, 2, 3).clamp(0, 1)
+        real = [i for i, c in enumerate(cfg.input_cameras) if c in cfg.guidance_real_cameras]
+        if real:
+            out[:, real] = inp.images[:, real].to(out.dtype)
+        return out
 
-    def _init_action(self, g: Any, K: Tensor, T: Tensor, T_world_from_ee: Tensor, opening: Tensor) -> Tensor:
-        """GAF's init action, ``(B, n_action_steps, 4, 4)`` world-frame targets (hold still if unseen)."""
+    def _init_action(
+        self, g: Any, K: Tensor, T: Tensor, T_world_from_ee: Tensor, opening: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """GAF's init action: ``(B, n_action_steps, 4, 4)`` world-frame targets and the gripper command
+        ``(B, n_action_steps)`` in [0, 1], both interpolated from now to GAF's predicted motion over
+        ``dt_frames`` (the opening from the fingers' future Gaussians,
+        :func:`gafmodel.init_action.predicted_opening`). Hold still, keeping the opening, where the
+        gripper is not seen."""
         B = K.shape[0]
         T_cam_from_ee = T @ T_world_from_ee[:, None]
-        mask = render_gripper(T_cam_from_ee, K, g.width, g.height, opening).mask
+        r = render_gripper(T_cam_from_ee, K, g.width, g.height, opening)
+        mask = r.mask
         steps = self.config.dt_frames
         out = T_world_from_ee[:, None].expand(B, steps, 4, 4).clone()
+        open_end = opening.clone()
         seen = mask.flatten(1).sum(-1) >= 3
         if bool(seen.any()):
             idx = seen.nonzero()[:, 0]
             T_world_from_cam0 = invert_transform(T[:, 0])
-            init = init_action(_take(g, idx), mask[idx], T_world_from_ee[idx], T_world_from_cam0[idx], steps)
+            g_seen = _take(g, idx)
+            init = init_action(g_seen, mask[idx], T_world_from_ee[idx], T_world_from_cam0[idx], steps)
             out[idx] = init.to(out.dtype)
+            open_end[idx] = predicted_opening(
+                g_seen, r.part[idx], T_world_from_ee[idx], init[:, -1], T_world_from_cam0[idx], opening[idx]
+            ).to(open_end.dtype)
         if not bool(seen.all()):
             log.warning(
                 "GAF init action: gripper not in the world-model views for %d of %d samples; holding pose",
                 int((~seen).sum()),
                 B,
             )
-        return out[:, : self.config.n_action_steps]
+        frac = torch.arange(1, steps + 1, dtype=opening.dtype, device=opening.device) / steps
+        grip = opening[:, None] + (open_end - opening)[:, None] * frac
+        n = self.config.n_action_steps
+        return out[:, :n], grip[:, :n]
 
     @torch.no_grad()
     def predict_action_chunk(
@@ -372,7 +459,6 @@ class GafPolicy(PreTrainedPolicy):
         ``timings`` (optional) receives seconds spent in ``gaf``, ``init_action``, ``guidance`` and
         ``denoise``.
         """
-        cfg = self.config
         tm = timings if timings is not None else {}
         state = batch[STATE_KEY]
         if state.dim() == 3:  # (B, T, 8) windows: keep the current frame
@@ -382,26 +468,54 @@ class GafPolicy(PreTrainedPolicy):
             }
             state = batch[STATE_KEY]
         T_world_from_ee, opening = self._ee(state)
-        B, S = state.shape[0], cfg.n_action_steps
-        T_init, gauss = None, None
+        T_init, grip_init, gauss = None, None, None
         if self.gaf is not None:
             t0 = time.perf_counter()
             gauss = self._gaussians(batch)
             g, K, T, _ = gauss
             tm["gaf"] = tm.get("gaf", 0.0) + time.perf_counter() - t0
             t0 = time.perf_counter()
-            T_init = self._init_action(g, K, T, T_world_from_ee, opening)
+            T_init, grip_init = self._init_action(g, K, T, T_world_from_ee, opening)
             tm["init_action"] = tm.get("init_action", 0.0) + time.perf_counter() - t0
-        if self.refiner is None:
-            assert T_init is not None
-            T_target, grip = T_init, opening[:, None].expand(B, S)
+        if self.refiner is None:  # the init-action arm: GAF's motion and GAF's predicted opening
+            assert T_init is not None and grip_init is not None
+            T_target, grip = T_init, grip_init
         else:
-            inp = self._refiner_inputs(batch)
-            if cfg.guidance_gaf_render and self.gaf is not None:
-                inp.gaf_renders = self._gaf_renders(batch, inp, gauss)
-            T_rel_init = None if T_init is None else relative_from_absolute(T_world_from_ee, T_init)
-            T_rel, grip = self.refiner.sample(inp, T_rel_init, generator=self._generator, timings=tm)
-            T_target = absolute_from_relative(T_world_from_ee, T_rel)
+            T_target, grip = self._refine(batch, T_world_from_ee, T_init, gauss, tm)
+        pos, quat = matrix_to_pose(T_target)
+        return torch.cat([pos, quat, grip[..., None].to(pos.dtype)], dim=-1).float()
+
+    def _refine(
+        self,
+        batch: dict[str, Tensor],
+        T_world_from_ee: Tensor,
+        T_init: Tensor | None,
+        gauss: Any = None,
+        timings: dict[str, float] | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """The refiner's chunk from ``T_init (B, S, 4, 4)`` world-frame targets (None: pure noise):
+        ``T_world_from_target (B, S, 4, 4)`` and gripper-open probabilities ``(B, S)``."""
+        cfg = self.config
+        inp = self._refiner_inputs(batch)
+        if cfg.guidance_gaf_render and self.gaf is not None:
+            inp.gaf_renders = self._gaf_renders(batch, inp, gauss)
+        T_rel_init = None if T_init is None else relative_from_absolute(T_world_from_ee, T_init)
+        refiner = self.sampling_refiner
+        assert refiner is not None
+        T_rel, grip = refiner.sample(inp, T_rel_init, generator=self._generator, timings=timings)
+        return absolute_from_relative(T_world_from_ee, T_rel), grip
+
+    @torch.no_grad()
+    def refine_chunk(self, batch: dict[str, Tensor], init_chunk: Tensor | None) -> Tensor:
+        """Refine a given chunk ``init_chunk (B, S, 8)`` of absolute commands (None: from pure noise),
+        for offline evaluation (``scripts/eval_chunks.py``: e.g. from the recorded chunk). ``(B, S, 8)``."""
+        if self.refiner is None:
+            raise GafDataError("refine_chunk needs a refiner-stage GAF checkpoint")
+        T_world_from_ee, _ = self._ee(batch[STATE_KEY])
+        T_init = None
+        if init_chunk is not None:
+            T_init = pose_to_matrix(init_chunk[..., :3].float(), init_chunk[..., 3:7].float())
+        T_target, grip = self._refine(batch, T_world_from_ee, T_init)
         pos, quat = matrix_to_pose(T_target)
         return torch.cat([pos, quat, grip[..., None].to(pos.dtype)], dim=-1).float()
 

@@ -1,0 +1,169 @@
+"""Gripper supervision from proprioception: the terms that teach GAF's motion head to move the gripper.
+
+Not in the paper, whose world-model loss is photometric only (:class:`gafmodel.losses.GafLoss` with the
+weights below at 0). Measured on held-out push_button pairs: the future MSE does not reward moving the
+gripper Gaussians (the gripper moves ~15 px over dt against Gaussians capped at 1 px, and it is ~2 % of
+the Gaussians), so the motion head learns a uniform offset and the init action predicts no motion.
+These terms use only what a training dataset already holds: the end-effector pose and opening at t and
+t + dt (``state``), the cameras' calibration and the gripper mesh (:mod:`gafmodel.gripper`). Nothing
+here is needed at rollout.
+
+Frames: everything is in the Gaussians' frame, the first input camera's (``cam0``, OpenCV axes, m).
+``M = T_cam0_from_world @ T_world_from_ee(t+dt) @ inv(T_world_from_ee(t)) @ T_world_from_cam0`` is the
+gripper's rigid motion over dt in that frame.
+
+- **gripper flow** (:func:`gripper_flow_loss`): on the Gaussians whose source pixel shows the gripper
+  (mesh rendered at t), the L1 norm (m) of ``delta_mu - (M mu - mu + s)`` with ``mu`` detached, where
+  ``s`` is a finger's own stroke over dt (``+-(opening(t+dt) - opening(t)) * FINGER_MAX_TRAVEL`` along the
+  future EE frame's y axis; 0 on the hand). Where it is zero, the init action's Kabsch fit on the hand's
+  Gaussians returns ``M`` exactly, and the fingers' spread gives the future opening
+  (:func:`gafmodel.init_action.predicted_opening`).
+- **gripper depth** (:func:`gripper_depth_loss`): on the same Gaussians, the L1 norm (m) of
+  ``mu - p``, ``p`` the mesh surface point seen through the Gaussian's pixel: the gripper stops being
+  painted onto the table behind it.
+- **gripper future** (:func:`masked_mse`): the future MSE again, over the gripper's pixels at t + dt
+  in the target views only (mesh rendered at the t + dt pose).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import torch
+from torch import Tensor
+
+from gafmodel.geometry import invert_transform, pose_to_matrix
+from gafmodel.gripper import FINGER_MAX_TRAVEL, PART_LEFT, PART_RIGHT, render_gripper
+
+if TYPE_CHECKING:
+    from gafmodel.world_model import PairBatch
+
+
+@dataclass
+class GripperTargets:
+    """Supervision targets for ``B`` samples and ``N = V * H * W`` Gaussians (flat index of the model).
+
+    Attributes:
+        mask: ``(B, N)`` bool, Gaussians whose source pixel shows the gripper at t.
+        points: ``(B, N, 3)`` the mesh surface point behind each of those pixels, in cam0 (m); 0 elsewhere.
+        T_motion: ``(B, 4, 4)`` the gripper's rigid motion over dt in cam0 (``M`` above).
+        part: ``(B, N)`` int64 part id of each Gaussian's pixel (0 none, 1 hand, 2 left, 3 right finger).
+        finger_shift: ``(B, N, 3)`` each finger Gaussian's own stroke over dt in cam0 (m; 0 elsewhere).
+        future_masks: ``(B, M, H', W')`` bool, the gripper's pixels in the target views at t + dt, or None.
+    """
+
+    mask: Tensor
+    points: Tensor
+    T_motion: Tensor
+    part: Tensor
+    finger_shift: Tensor
+    future_masks: Tensor | None = None
+
+    def count(self) -> Tensor:
+        """Gripper Gaussians per sample, ``(B,)``."""
+        return self.mask.sum(-1)
+
+
+def ee_from_state(state: Tensor) -> tuple[Tensor, Tensor]:
+    """``T_world_from_ee (..., 4, 4)`` and opening ``(...)`` in [0, 1] from 8-d states
+    (position m, quaternion x, y, z, w, opening)."""
+    return pose_to_matrix(state[..., :3].float(), state[..., 3:7].float()), state[..., 7].float().clamp(0, 1)
+
+
+def gripper_targets(
+    K_inputs: Tensor,
+    T_cam_from_world_inputs: Tensor,
+    state: Tensor,
+    height: int,
+    width: int,
+    K_future_targets: Tensor | None = None,
+    T_cam_from_world_future_targets: Tensor | None = None,
+    target_size: tuple[int, int] | None = None,
+    mesh: str = "collision",
+) -> GripperTargets:
+    """Targets of the gripper terms from the calibration and the states at t and t + dt.
+
+    Args:
+        K_inputs: ``(B, V, 3, 3)`` input cameras' intrinsics (px) at the model's ``height x width``.
+        T_cam_from_world_inputs: ``(B, V, 4, 4)`` their extrinsics at t.
+        state: ``(B, 2, 8)`` end-effector state at t and t + dt.
+        K_future_targets, T_cam_from_world_future_targets: ``(B, M, 3, 3)``, ``(B, M, 4, 4)`` the target
+            views at t + dt, for ``future_masks`` (rendered at ``target_size = (H', W')``); None skips them.
+        mesh: gripper mesh (``collision`` or ``visual``).
+    """
+    if state.dim() != 3 or state.shape[1] != 2 or state.shape[2] < 8:
+        raise ValueError(f"state must be (B, 2, 8) at t and t + dt, got {tuple(state.shape)}")
+    T_w_ee, opening = ee_from_state(state)  # (B, 2, 4, 4), (B, 2)
+    T_c_w = T_cam_from_world_inputs.float()
+    T_c_ee = T_c_w @ T_w_ee[:, 0, None]  # (B, V, 4, 4)
+    with torch.no_grad():
+        r = render_gripper(T_c_ee, K_inputs.float(), width, height, opening[:, 0], mesh)
+    B, V = T_c_ee.shape[:2]
+    T_c0_ee = T_c_ee[:, 0]  # the surface points are rigidly attached to the EE: map them to cam0 directly
+    p = torch.einsum("bij,bvhwj->bvhwi", T_c0_ee[:, :3, :3], r.points_ee.float()) + T_c0_ee[:, None, None, None, :3, 3]
+    mask = r.mask.reshape(B, V * height * width)
+    points = torch.where(r.mask[..., None], p, torch.zeros_like(p)).reshape(B, V * height * width, 3)
+    T_w_c0 = invert_transform(T_c_w[:, 0])
+    T_motion = T_c_w[:, 0] @ T_w_ee[:, 1] @ invert_transform(T_w_ee[:, 0]) @ T_w_c0
+    part = r.part.reshape(B, V * height * width)
+    # Each finger slides along the EE y axis: +y for the left finger, -y for the right one.
+    stroke = (opening[:, 1] - opening[:, 0]) * FINGER_MAX_TRAVEL  # (B,) m
+    y_future_c0 = (T_c_w[:, 0] @ T_w_ee[:, 1])[:, :3, 1]  # (B, 3) the future EE y axis in cam0
+    side = (part == PART_LEFT).float() - (part == PART_RIGHT).float()  # (B, N)
+    finger_shift = side[..., None] * (stroke[:, None, None] * y_future_c0[:, None, :])
+    future = None
+    if K_future_targets is not None and T_cam_from_world_future_targets is not None:
+        Hf, Wf = target_size if target_size is not None else (height, width)
+        T_t_ee = T_cam_from_world_future_targets.float() @ T_w_ee[:, 1, None]
+        with torch.no_grad():
+            future = render_gripper(T_t_ee, K_future_targets.float(), Wf, Hf, opening[:, 1], mesh).mask
+    return GripperTargets(
+        mask=mask, points=points, T_motion=T_motion, part=part, finger_shift=finger_shift, future_masks=future
+    )
+
+
+def _masked_mean(err: Tensor, mask: Tensor) -> Tensor:
+    """Mean of ``err`` over ``mask`` (same shape), 0 (still in the graph) when the mask is empty."""
+    m = mask.to(err.dtype)
+    return (err * m).sum() / m.sum().clamp_min(1.0)
+
+
+def gripper_flow_loss(means: Tensor, delta_means: Tensor, targets: GripperTargets) -> Tensor:
+    """Mean over gripper Gaussians of ``|delta_mu - (M mu - mu + s)|_1`` (m); ``means``, ``delta_means``
+    ``(B, N, 3)`` (see the module docstring)."""
+    mu = means.detach()
+    T = targets.T_motion.to(mu.dtype)
+    flow = mu @ T[:, :3, :3].transpose(-1, -2) + T[:, None, :3, 3] - mu + targets.finger_shift.to(mu.dtype)
+    return _masked_mean((delta_means - flow).abs().sum(-1), targets.mask)
+
+
+def gripper_depth_loss(means: Tensor, targets: GripperTargets) -> Tensor:
+    """Mean over gripper Gaussians of ``|mu - p|_1`` (m), ``p`` the mesh point behind the pixel."""
+    return _masked_mean((means - targets.points.to(means.dtype)).abs().sum(-1), targets.mask)
+
+
+def masked_mse(rendered: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """MSE of ``rendered`` against ``target`` ``(B, M, 3, H, W)`` over the pixels of ``mask (B, M, H, W)``."""
+    if mask.shape != rendered.shape[:2] + rendered.shape[-2:]:
+        raise ValueError(f"mask must be {tuple(rendered.shape[:2] + rendered.shape[-2:])}, got {tuple(mask.shape)}")
+    return _masked_mean((rendered - target).pow(2).mean(2), mask)
+
+
+def pair_gripper_targets(batch: PairBatch, future_masks: bool = True, mesh: str = "collision") -> GripperTargets:
+    """:func:`gripper_targets` for a :class:`~gafmodel.world_model.PairBatch` (needs ``batch.state``);
+    ``future_masks`` at the targets' resolution."""
+    if batch.state is None:
+        raise ValueError("gripper supervision needs the end-effector state at t and t + dt (sample 'state')")
+    H, W = batch.inputs.shape[-2:]
+    return gripper_targets(
+        batch.K_inputs,
+        batch.T_cam_from_world_inputs,
+        batch.state,
+        H,
+        W,
+        batch.K_targets[:, 1] if future_masks else None,
+        batch.T_cam_from_world_targets[:, 1] if future_masks else None,
+        tuple(batch.targets.shape[-2:]),  # type: ignore[arg-type]
+        mesh,
+    )
