@@ -36,7 +36,7 @@ class DemoConfig:
     world_model_steps: int = 150
     refiner_steps: int = 300
     batch_size: int = 2
-    eval_episodes: int = 4
+    eval_episodes: int = 8
     image_size: int = 128
     n_novel: int = 4
     overwrite: bool = False
