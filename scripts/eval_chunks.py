@@ -49,16 +49,17 @@ def policy_batch(sample: dict[str, torch.Tensor], cameras: Sequence[str], config
     ``calibration_names`` order, ``observation.state (1, 8)``."""
     from lerobot_policy_gaf.configuration_gaf import CALIBRATION_KEY, IMAGE_PREFIX, STATE_KEY
 
+    from gafdata.calibration import calibration_layout
+
     idx = {c: i for i, c in enumerate(cameras)}
     batch: dict[str, torch.Tensor] = {STATE_KEY: sample["state"][0][None].float()}
     for cam in config.used_cameras():
         batch[IMAGE_PREFIX + cam] = sample["images"][0, idx[cam]][None].float()
-    values = []
-    for name in config.calibration_names:
-        cam, elem = name.rsplit(".", 1)
-        mat = sample["K"][0, idx[cam]] if elem[0] == "K" else sample["T_cam_from_world"][0, idx[cam]]
-        values.append(mat[int(elem[1]), int(elem[2])])
-    batch[CALIBRATION_KEY] = torch.stack(values).float()[None]
+    calib = torch.zeros(len(config.calibration_names))
+    for cam, (k_idx, t_idx) in calibration_layout(config.calibration_names).items():
+        calib[k_idx] = sample["K"][0, idx[cam]].reshape(-1).float()
+        calib[t_idx] = sample["T_cam_from_world"][0, idx[cam]].reshape(-1).float()
+    batch[CALIBRATION_KEY] = calib[None]
     return batch
 
 

@@ -27,6 +27,7 @@ from gafmodel.config import GafModelConfig
 from gafmodel.geometry import invert_transform, matrix_to_pose, pose_to_matrix
 from gafmodel.gripper import render_gripper
 from gafmodel.init_action import init_action, predicted_opening
+from gafmodel.motion_supervision import ee_from_state
 from gafmodel.refiner.diffusion import (
     REFINER_PRESETS,
     ActionRefiner,
@@ -283,7 +284,7 @@ class GafPolicy(PreTrainedPolicy):
     @staticmethod
     def _ee(state: Tensor) -> tuple[Tensor, Tensor]:
         """``T_world_from_ee (*, 4, 4)`` and opening ``(*)`` from 8-d states."""
-        return pose_to_matrix(state[..., :3].float(), state[..., 3:7].float()), state[..., 7].float().clamp(0, 1)
+        return ee_from_state(state)
 
     # -- training ------------------------------------------------------------------------------------
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Any]]:
