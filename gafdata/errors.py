@@ -36,3 +36,12 @@ class MissingWeightsError(GafDataError):
 def one_line(message: str) -> str:
     """Collapse a message onto one line (newlines and runs of spaces become single spaces)."""
     return " ".join(str(message).split())
+
+
+def parse_problem(error: ValueError) -> str:
+    """Where a JSON file failed to parse (``Expecting value at line 1``), or that it is no UTF-8 text at
+    all (random bytes), for a one-line message."""
+    if isinstance(error, UnicodeDecodeError):
+        return f"not UTF-8 text at byte {error.start}"
+    msg, line = getattr(error, "msg", str(error)), getattr(error, "lineno", None)
+    return f"{msg} at line {line}" if line else msg

@@ -207,6 +207,25 @@ def _endpoint() -> str:
     return constants.ENDPOINT
 
 
+def _no_answer(error: BaseException, where: str) -> str:
+    """Why a download found neither the Hub nor a cached copy: offline mode, an HTTP error of the server
+    (a 500 is not a missing file), or no connection."""
+    from huggingface_hub import constants
+    from huggingface_hub.errors import HfHubHTTPError, OfflineModeIsEnabled
+
+    e: BaseException | None = error
+    while e is not None:
+        if isinstance(e, OfflineModeIsEnabled) or (e is error and constants.HF_HUB_OFFLINE):
+            return f"HF_HUB_OFFLINE is set, so {where} was not asked and nothing is cached"
+        if isinstance(e, HfHubHTTPError):
+            status = getattr(getattr(e, "response", None), "status_code", None)
+            return f"{where} answered HTTP {status} (a server error, not a missing file); try again later"
+        e = e.__cause__ or e.__context__
+    cause = error.__cause__ or error.__context__
+    detail = f" ({_scrub(f'{type(cause).__name__}: {cause}')[:160]})" if cause else ""
+    return f"{where} is unreachable{detail}; check the network and HF_ENDPOINT"
+
+
 @contextmanager
 def _hub_errors(action: str, repo_id: str, after: str) -> Iterator[None]:
     """Turn the Hub client's exceptions into one-line :class:`HubError` messages (tokens scrubbed)."""
@@ -232,6 +251,8 @@ def _hub_errors(action: str, repo_id: str, after: str) -> Iterator[None]:
             f"{action} {repo_id}: repository not found on {where} (or private: set HF_TOKEN or run "
             f"`hf auth login`); {after}"
         ) from e
+    except LocalEntryNotFoundError as e:  # before EntryNotFoundError, its base: the Hub did not answer
+        raise HubError(f"{action} {repo_id}: {_no_answer(e, where)}; {after}") from e
     except EntryNotFoundError as e:
         raise HubError(
             f"{action} {repo_id}: a file is missing on {where} ({_scrub(str(e))[:200]}); {after}"
@@ -244,8 +265,6 @@ def _hub_errors(action: str, repo_id: str, after: str) -> Iterator[None]:
                 f"`hf auth login` with a token that may write to {repo_id.split('/')[0]}; {after}"
             ) from e
         raise HubError(f"{action} {repo_id} failed: HTTP {status}: {_scrub(str(e))[:300]}; {after}") from e
-    except LocalEntryNotFoundError as e:
-        raise HubError(f"{action} {repo_id}: {where} is unreachable ({_scrub(str(e))[:200]}); {after}") from e
     except (OSError, RuntimeError, ValueError, ImportError) as e:
         cause = e.__cause__ or e.__context__
         detail = _scrub(f"{type(e).__name__}: {e}" + (f" ({type(cause).__name__}: {cause})" if cause else ""))
@@ -257,7 +276,7 @@ def _hub_errors(action: str, repo_id: str, after: str) -> Iterator[None]:
         if not transport and type(e).__module__.split(".")[0] not in ("httpcore", "urllib3", "requests", "h11"):
             raise
         raise HubError(
-            f"{action} {repo_id} failed: {_scrub(f'{type(e).__name__}: {e}')[:300]}; {after}"
+            f"{action} {repo_id} failed on {where}: {_scrub(f'{type(e).__name__}: {e}')[:300]}; {after}"
         ) from e
 
 

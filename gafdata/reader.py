@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from gafdata.calibration import unpack_calibration
-from gafdata.errors import GafDataError, NotADatasetError, ProfileError
+from gafdata.errors import GafDataError, NotADatasetError, ProfileError, parse_problem
 from gafdata.profile import (
     ACTION_KEY,
     CALIBRATION_KEY,
@@ -130,8 +130,8 @@ def read_info(root: Path) -> dict[str, Any]:
         raise NotADatasetError(f"{root}: not a LeRobot dataset (no meta/info.json); pass a dataset folder")
     try:
         return json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise NotADatasetError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from e
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise NotADatasetError(f"{path}: not valid JSON ({parse_problem(e)})") from e
 
 
 def _read_parquet(path: Path, columns: list[str] | None = None):

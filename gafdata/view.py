@@ -31,6 +31,23 @@ def _draw_cross(img: np.ndarray, uv: np.ndarray, in_front: bool) -> None:
         cv2.circle(img, c, 9, color, 1, cv2.LINE_AA)
 
 
+#: Picture formats a contact sheet may be written in, when this OpenCV build has their writer.
+SHEET_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm")
+
+
+def check_sheet_name(out: str | Path) -> None:
+    """Refuse an output name OpenCV has no writer for, before any work: one line naming the file and the
+    extensions that work."""
+    import cv2
+
+    name = str(out)
+    if Path(name).suffix and cv2.haveImageWriter(name):
+        return
+    usable = [s for s in SHEET_SUFFIXES if cv2.haveImageWriter(f"sheet{s}")]
+    got = f"'{Path(name).suffix}' is not a picture format OpenCV can write" if Path(name).suffix else "has no extension"
+    raise GafDataError(f"--out {out}: {got}; name it with one of {', '.join(usable)} (e.g. sheet.png)")
+
+
 def contact_sheet(
     root: str | Path | GafDataset,
     out: str | Path,
@@ -41,6 +58,7 @@ def contact_sheet(
     """Write the contact sheet PNG of pair (``frame``, ``frame`` + Δt) of ``episode`` to ``out``."""
     import cv2
 
+    check_sheet_name(out)
     ds = root if isinstance(root, GafDataset) else GafDataset(root)
     dt = int(ds.meta.dt_frames if dt_frames is None else dt_frames)
     if dt < 1:

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from gafdata.calibration import CALIB_PER_CAMERA, pack_calibration
+from gafdata.disk import check_free_space, check_writable, space_note
 from gafdata.errors import ConversionError, GafDataError, one_line
 from gafdata.geometry import is_rigid
 from gafdata.profile import (
@@ -106,6 +107,7 @@ def check_output(out: str | Path, inputs: Sequence[str | Path] = (), overwrite: 
             if not above.is_dir():
                 raise GafDataError(f"--out {out}: {above} is a file, not a folder; choose an --out in a folder")
             break
+    check_writable(out)
     target = out.resolve()
     for inp in inputs:
         src = Path(inp)
@@ -173,6 +175,8 @@ def _disk_full(path: Path, error: BaseException | None) -> str | None:
     while e is not None:
         if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
             return f"no space left on the device of {path} ({os.strerror(e.errno)})"
+        if isinstance(e, OSError) and ("[Errno 28]" in str(e) or os.strerror(errno.ENOSPC) in str(e)):
+            return f"no space left on the device of {path} ({os.strerror(errno.ENOSPC)})"  # pyarrow's wording
         e = e.__cause__ or e.__context__
     try:
         free = shutil.disk_usage(path).free
@@ -364,6 +368,22 @@ def _hub_offline() -> Iterator[None]:
         constants.HF_HUB_OFFLINE = before
 
 
+def _create_dataset(dataset_class: Any, out: Path, space_needed: int | None, **kwargs: Any) -> Any:
+    """``LeRobotDataset.create(**kwargs)``; a failure to write its first files (a full disk) removes the
+    partial folder and is one line naming the disk."""
+    try:
+        return dataset_class.create(**kwargs)
+    except OSError as e:
+        partial = partial_path(out)
+        _remove(partial)
+        full = _disk_full(partial.parent, e)
+        note = space_note(out, space_needed)
+        raise ConversionError(
+            f"{out}: starting the dataset failed: "
+            + (f"{full}; {note + '; ' if note else ''}free some space and rerun" if full else one_line(str(e)))
+        ) from e
+
+
 class FramePairWriter:
     """Write episodes of synchronised multi-camera frames into a gaf dataset (see module docstring)."""
 
@@ -394,6 +414,8 @@ class FramePairWriter:
         self._copied_before: set[str] | None = None  # the same, of the conversion this one resumes
         self._image_errors = _ImageWriteErrors()
         logging.getLogger("lerobot.datasets.image_writer").addHandler(self._image_errors)
+        #: The converter's estimate of the bytes the dataset needs (quoted by full-disk errors).
+        self.space_needed: int | None = None
 
     # ── construction ────────────────────────────────────────────────────
     @classmethod
@@ -417,6 +439,7 @@ class FramePairWriter:
         repo_id: str | None = None,
         vcodec: str = DEFAULT_VCODEC,
         encoder_threads: int | None = None,
+        space_needed: int | None = None,
     ) -> FramePairWriter:
         """Start a conversion into ``out`` (which must not exist unless ``overwrite``).
 
@@ -424,6 +447,8 @@ class FramePairWriter:
         :attr:`completed_sources` then lists the ``source_id`` of every episode it already holds.
         ``vcodec`` is the video codec (``h264``, ``hevc`` or ``libsvtav1``, see :mod:`gafdata.video`);
         ``encoder_threads`` the codec threads per camera (default: the CPUs shared by the cameras).
+        ``space_needed`` is the converter's estimate of the bytes it will write (:mod:`gafdata.disk`): the
+        conversion is refused at once when the disk clearly lacks it, and a full-disk error quotes it.
         """
         out = Path(out)
         if int(fps) != fps or fps <= 0:
@@ -437,6 +462,9 @@ class FramePairWriter:
         if bad_distortion:
             raise GafDataError(bad_distortion[0])
         check_output(out, (), overwrite)
+        if space_needed:
+            storage = f"{normalise_vcodec(vcodec)} video" if video else "lossless PNG images"
+            check_free_space(out, space_needed, storage)
         meta = GafMeta(
             cameras=list(cameras),
             dt_frames=int(dt_frames),
@@ -506,7 +534,10 @@ class FramePairWriter:
             if partial.exists() or partial.is_symlink():
                 _remove(partial)
             features = build_features(cameras, video, masks, static_calibration, extra_features)
-            ds = LeRobotDataset.create(
+            ds = _create_dataset(
+                LeRobotDataset,
+                out,
+                space_needed,
                 repo_id=repo,
                 fps=int(fps),
                 features=features,
@@ -523,7 +554,13 @@ class FramePairWriter:
         writer = cls(out, meta, ds, keep_partial=keep_partial or resume, completed=completed, overwrite=overwrite)
         writer.vcodec = vcodec if video else None
         writer._copied_before = copied_before if completed else None
-        writer._write_progress()
+        writer.space_needed = space_needed
+        try:
+            with writer._blame_disk("starting the dataset"):
+                writer._write_progress()
+        except BaseException:
+            writer.abort()
+            raise
         return writer
 
     # ── writing ─────────────────────────────────────────────────────────
@@ -620,9 +657,14 @@ class FramePairWriter:
             path = Path(path).relative_to(self.partial).as_posix()
         raise ConversionError(
             f"{self.out}: writing {path} failed: {full or one_line(message)}; "
-            + ("free some space and rerun" if full else "check the output folder")
+            + (self._free_some_space() if full else "check the output folder")
             + "; nothing was published"
         ) from exc
+
+    def _free_some_space(self) -> str:
+        """What a full-disk error tells the user to do, with the conversion's estimated size."""
+        note = space_note(self.out, self.space_needed)
+        return f"{note}; free some space and rerun" if note else "free some space and rerun"
 
     @contextlib.contextmanager
     def _blame_disk(self, what: str) -> Iterator[None]:
@@ -636,7 +678,9 @@ class FramePairWriter:
             self._raise_image_errors()
             full = _disk_full(self.partial.parent, e)
             if full:
-                raise ConversionError(f"{self.out}: {what} failed: {full}; free some space and rerun") from e
+                raise ConversionError(
+                    f"{self.out}: {what} failed: {full}; {self._free_some_space()}; nothing was published"
+                ) from e
             raise ConversionError(
                 f"{self.out}: {what} failed ({type(e).__name__}: {one_line(str(e))}); nothing was published"
             ) from e
@@ -657,7 +701,8 @@ class FramePairWriter:
         self._frames_in_episode = 0
         if source_id is not None:
             self.completed_sources.append(source_id)
-        self._write_progress()
+        with self._blame_disk("saving an episode"):
+            self._write_progress()
 
     def discard_episode(self) -> None:
         """Drop the frames added since the last :meth:`save_episode`."""

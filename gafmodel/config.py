@@ -72,6 +72,14 @@ class GafModelConfig:
             parameter head has it; on the centre and motion heads it lets depth and motion edges follow
             image edges, which the 8x8 token grid of a 128 px input cannot resolve alone. Not in MASt3R's
             centre heads (``large`` keeps ``("params",)``).
+
+    Gripper token (:mod:`gafmodel.gripper_motion`, not in the paper):
+        gripper_token: ``off`` (the paper: every motion from the dense head), ``images`` (one rigid
+            motion of the gripper over dt read off the decoder tokens, applied to the Gaussians that
+            the motion head's extra channel marks as gripper) or ``images+state`` (the same, with the
+            current end-effector pose in camera 1's frame and the opening as extra inputs; then
+            :meth:`~gafmodel.world_model.GaussianActionField.forward` needs ``T_cam0_from_ee`` and
+            ``opening``).
     """
 
     patch_size: int = 16
@@ -101,6 +109,7 @@ class GafModelConfig:
     view_pose_head: bool = True
     motion_init_std: float = 1e-4
     image_skip_heads: tuple[str, ...] = ("params",)
+    gripper_token: str = "off"
     name: str = field(default="custom", compare=False)
 
     def __post_init__(self) -> None:
@@ -135,6 +144,8 @@ class GafModelConfig:
         unknown = sorted(set(self.image_skip_heads) - {"centres", "motion", "params"})
         if unknown:
             raise ValueError(f"image_skip_heads: unknown heads {unknown}; use centres, motion, params")
+        if self.gripper_token not in ("off", "images", "images+state"):
+            raise ValueError(f"gripper_token must be 'off', 'images' or 'images+state', got {self.gripper_token!r}")
 
     @property
     def hooks(self) -> tuple[int, int, int, int]:

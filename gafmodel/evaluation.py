@@ -61,7 +61,7 @@ def evaluate_pairs(
     first = None
     for s in samples:
         batch = split_pair(as_float(s), camera_names, input_cameras or DEFAULT_INPUT_CAMERAS)
-        g = model(batch.inputs, batch.K_inputs)
+        g = model.predict(batch)
         rendered, _ = render_targets(g, batch, background=WHITE)
         rendered = rendered.clamp(0, 1)
         row: dict[str, Any] = {"episode": int(s["episode_index"]), "frame": int(s["frame_index"])}
@@ -213,7 +213,7 @@ def save_prediction_renders(
     paths = []
     for s, row in zip(samples, rows, strict=True):
         batch = split_pair(as_float(s), pairs.cameras, cfg.world_model_cameras)
-        rendered, _ = render_targets(model(batch.inputs, batch.K_inputs), batch, background=WHITE)
+        rendered, _ = render_targets(model.predict(batch), batch, background=WHITE)
         name = f"episode{row['episode']:03d}_frame{row['frame']:04d}.png"
         paths.append(save_picture(Path(out_dir) / name, batch, rendered.clamp(0, 1)))
     metrics = {f"{m}_{w}": mean.get(f"{m}_{w}") for m in ("psnr", "ssim") for w in ("now", "future")}

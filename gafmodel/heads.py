@@ -192,6 +192,7 @@ class HeadOutputs:
     opacities: Tensor
     colors: Tensor
     sh: Tensor | None
+    gripper_weight: Tensor | None = None  # (B, V, H, W) in [0, 1], with a gripper token only
 
 
 def pixel_capped_scales(scales: Tensor, depth: Tensor, K: Tensor, max_px: float) -> Tensor:
@@ -209,6 +210,8 @@ def pixel_capped_scales(scales: Tensor, depth: Tensor, K: Tensor, max_px: float)
 
 #: Input views that can carry a plane prior (:meth:`GaussianHeads.set_plane_prior`).
 MAX_PRIOR_VIEWS = 8
+#: Starting logit of the gripper weight (sigmoid 0.05): the dense motion dominates until it is learnt.
+GRIPPER_WEIGHT_INIT_LOGIT = -3.0
 
 
 def plane_depth(rays: Tensor, planes: Tensor, far: float) -> Tensor:
@@ -249,7 +252,8 @@ class GaussianHeads(nn.Module):
             )
 
         self.center_heads = heads("centres", 3)
-        self.motion_heads = heads("motion", 3)
+        # With a gripper token, a fourth channel: the logit of each pixel's gripper weight.
+        self.motion_heads = heads("motion", 3 if c.gripper_token == "off" else 4)
         self.param_heads = heads("params", c.gaussian_param_channels)
         self.ray_skip = nn.Parameter(torch.eye(3) * math.log1p(c.init_depth)) if c.center_ray_skip else None
         if c.center_ray_skip:
@@ -283,6 +287,8 @@ class GaussianHeads(nn.Module):
             last = h.head[4]
             nn.init.normal_(last.weight, std=c.motion_init_std)
             last.bias.data.zero_()
+            if c.gripper_token != "off":
+                last.bias.data[3] = GRIPPER_WEIGHT_INIT_LOGIT
         for h in self.param_heads:
             last = h.head[4]
             last.weight.data.mul_(0.1)
@@ -325,6 +331,10 @@ class GaussianHeads(nn.Module):
             v = v + along
         means = centres_from_raw(v, dim=2)
         delta = self._run(self.motion_heads, hooks, (H, W), rgb if "motion" in with_rgb else None)
+        gripper_weight = None
+        if delta.shape[2] == 4:
+            gripper_weight = torch.sigmoid(delta[:, :, 3])  # (B, V, H, W)
+            delta = delta[:, :, :3]
         raw = self._run(self.param_heads, hooks, (H, W), rgb if "params" in with_rgb else None)
 
         def last(x: Tensor) -> Tensor:  # (B, V, C, H, W) -> (B, V, H, W, C)
@@ -354,6 +364,7 @@ class GaussianHeads(nn.Module):
             opacities=opacities,
             colors=last(colors),
             sh=sh,  # (B, V, H, W, 3, (sh+1)^2) colour logits per SH coefficient
+            gripper_weight=gripper_weight,
         )
 
     @torch.no_grad()

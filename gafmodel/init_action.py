@@ -203,7 +203,9 @@ def init_action(
             suits motions smaller than this.
 
     The gripper's world-frame motion ``T_delta`` maps its current Gaussians onto their future copies;
-    the final target is ``T_delta @ T_world_from_ee``, interpolated from ``T_world_from_ee``.
+    the final target is ``T_delta @ T_world_from_ee``, interpolated from ``T_world_from_ee``. With a
+    gripper token (``gaussians.gripper_motion``, :mod:`gafmodel.gripper_motion`) ``T_delta`` is the
+    token's motion itself: the fit on the hand's Gaussians returns it only where their gripper weight is 1.
     """
     pts = gripper_gaussians(gaussians, gripper_mask)
     counts = pts.count()
@@ -217,7 +219,9 @@ def init_action(
     now_w = transform_points(T_wc, pts.now.detach().double())
     fut_w = transform_points(T_wc, pts.future.detach().double())
     w = pts.weights.detach().double()
-    if method == "kabsch":
+    if gaussians.gripper_motion is not None:
+        T_delta = T_wc @ gaussians.gripper_motion.detach().double() @ torch.linalg.inv(T_wc)
+    elif method == "kabsch":
         T_delta = rigid_transform(now_w, fut_w, w)
     else:
         icp_method = "point_to_plane" if method == "icp_point_to_plane" else "point_to_point"
@@ -261,13 +265,17 @@ def predicted_opening(
     opening). The opacity-weighted mean y of a finger's Gaussians, now in the current EE frame and
     later (``mu + delta_mu``) in the future EE frame, gives its stroke; the opening changes by half the
     left stroke minus the right one. A sample with fewer than ``min_points`` Gaussians on either finger
-    keeps its current opening.
+    keeps its current opening. With a gripper token the opening change is the token's own
+    (``gaussians.opening_change``).
     """
     from gafmodel.gripper import FINGER_MAX_TRAVEL, PART_LEFT, PART_RIGHT
 
     B = gaussians.batch_size
     if part.shape != (B, gaussians.n_views, gaussians.height, gaussians.width):
         raise ValueError(f"part must be (B, V, H, W), got {tuple(part.shape)}")
+    if gaussians.opening_change is not None:
+        change = gaussians.opening_change.detach().to(opening.device).double()
+        return (opening.double() + change).clamp(0.0, 1.0).to(opening.dtype)
     p = part.reshape(B, -1)
     T_wc = T_world_from_cam0.double()
     now_ee = transform_points(torch.linalg.inv(T_world_from_ee.double()) @ T_wc, gaussians.means.detach().double())

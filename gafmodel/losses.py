@@ -20,12 +20,22 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from gafmodel.motion_supervision import GripperTargets, gripper_depth_loss, gripper_flow_loss, masked_mse
+from gafmodel.motion_supervision import (
+    GripperTargets,
+    gripper_depth_loss,
+    gripper_flow_loss,
+    gripper_token_losses,
+    masked_mse,
+)
+
+if TYPE_CHECKING:
+    from gafmodel.world_model import Gaussians
 
 VGG16_FILE = "vgg16-397923af.pth"
 _WARNED: set[str] = set()
@@ -130,6 +140,9 @@ class GafLoss(nn.Module):
             (paper). Every size must divide the image size.
         gripper_flow_weight, gripper_depth_weight, gripper_future_weight: weights of the motion
             supervision terms (see the module docstring); 0 leaves the paper's loss.
+        gripper_token_weight, gripper_mask_weight: weights of the gripper token's terms
+            (:func:`gafmodel.motion_supervision.gripper_token_losses`); used only when :meth:`forward` gets
+            Gaussians with a ``gripper_motion``.
     """
 
     def __init__(
@@ -142,6 +155,8 @@ class GafLoss(nn.Module):
         gripper_flow_weight: float = 0.0,
         gripper_depth_weight: float = 0.0,
         gripper_future_weight: float = 0.0,
+        gripper_token_weight: float = 0.0,
+        gripper_mask_weight: float = 0.0,
     ) -> None:
         super().__init__()
         self.lpips_weight = lpips_weight
@@ -159,6 +174,8 @@ class GafLoss(nn.Module):
             "gripper_flow": float(gripper_flow_weight),
             "gripper_depth": float(gripper_depth_weight),
             "gripper_future": float(gripper_future_weight),
+            "gripper_token": float(gripper_token_weight),
+            "gripper_mask": float(gripper_mask_weight),
         }
         bad = {k: w for k, w in self.gripper_weights.items() if not w >= 0}
         if bad:
@@ -180,8 +197,10 @@ class GafLoss(nn.Module):
         means: Tensor,
         delta_means: Tensor | None = None,
         gripper: GripperTargets | None = None,
+        gaussians: Gaussians | None = None,
     ) -> dict[str, Tensor]:
-        """``delta_means (B, N, 3)`` and ``gripper`` are needed when a gripper weight is positive."""
+        """``delta_means (B, N, 3)`` and ``gripper`` are needed when a gripper weight is positive;
+        ``gaussians`` (the model's output) for the gripper token's terms."""
         if rendered.shape != targets.shape or rendered.dim() != 6 or rendered.shape[1] != 2:
             raise ValueError(f"rendered and targets must both be (B, 2, M, 3, H, W), got "
                              f"{tuple(rendered.shape)} and {tuple(targets.shape)}")  # fmt: skip
@@ -214,6 +233,14 @@ class GafLoss(nn.Module):
                 if gripper.future_masks is None:
                     raise ValueError("gripper_future_weight > 0 needs GripperTargets.future_masks")
                 terms["gripper_future"] = masked_mse(rendered[:, 1], targets[:, 1], gripper.future_masks)
+            token = gaussians is not None and gaussians.gripper_motion is not None
+            if token and (self.gripper_weights["gripper_token"] > 0 or self.gripper_weights["gripper_mask"] > 0):
+                assert gaussians is not None and gaussians.gripper_motion is not None
+                assert gaussians.opening_change is not None and gaussians.gripper_weight is not None
+                tok = gripper_token_losses(
+                    gaussians.gripper_motion, gaussians.opening_change, gaussians.gripper_weight, gripper
+                )
+                terms.update({k: v for k, v in tok.items() if self.gripper_weights[k] > 0})
             for k, v in terms.items():
                 total = total + self.gripper_weights[k] * v
                 out[k] = v.detach()

@@ -23,6 +23,10 @@ gripper's rigid motion over dt in that frame.
   painted onto the table behind it.
 - **gripper future** (:func:`masked_mse`): the future MSE again, over the gripper's pixels at t + dt
   in the target views only (mesh rendered at the t + dt pose).
+- With a gripper token (:mod:`gafmodel.gripper_motion`), :func:`gripper_token_losses`: **gripper
+  token**, the error of its motion at the end-effector origin (L1, m) plus its rotation error (rad)
+  plus its opening-change error; **gripper mask**, the binary cross-entropy of the per-Gaussian gripper
+  weight against the gripper mask at t.
 """
 
 from __future__ import annotations
@@ -51,6 +55,8 @@ class GripperTargets:
         part: ``(B, N)`` int64 part id of each Gaussian's pixel (0 none, 1 hand, 2 left, 3 right finger).
         finger_shift: ``(B, N, 3)`` each finger Gaussian's own stroke over dt in cam0 (m; 0 elsewhere).
         future_masks: ``(B, M, H', W')`` bool, the gripper's pixels in the target views at t + dt, or None.
+        ee_origin: ``(B, 3)`` the end-effector origin at t in cam0 (m).
+        opening_change: ``(B,)`` opening(t + dt) - opening(t).
     """
 
     mask: Tensor
@@ -59,6 +65,8 @@ class GripperTargets:
     part: Tensor
     finger_shift: Tensor
     future_masks: Tensor | None = None
+    ee_origin: Tensor | None = None
+    opening_change: Tensor | None = None
 
     def count(self) -> Tensor:
         """Gripper Gaussians per sample, ``(B,)``."""
@@ -119,8 +127,9 @@ def gripper_targets(
         with torch.no_grad():
             future = render_gripper(T_t_ee, K_future_targets.float(), Wf, Hf, opening[:, 1], mesh).mask
     return GripperTargets(
-        mask=mask, points=points, T_motion=T_motion, part=part, finger_shift=finger_shift, future_masks=future
-    )
+        mask=mask, points=points, T_motion=T_motion, part=part, finger_shift=finger_shift, future_masks=future,
+        ee_origin=T_c0_ee[:, :3, 3], opening_change=opening[:, 1] - opening[:, 0],
+    )  # fmt: skip
 
 
 def _masked_mean(err: Tensor, mask: Tensor) -> Tensor:
@@ -148,6 +157,32 @@ def masked_mse(rendered: Tensor, target: Tensor, mask: Tensor) -> Tensor:
     if mask.shape != rendered.shape[:2] + rendered.shape[-2:]:
         raise ValueError(f"mask must be {tuple(rendered.shape[:2] + rendered.shape[-2:])}, got {tuple(mask.shape)}")
     return _masked_mean((rendered - target).pow(2).mean(2), mask)
+
+
+def gripper_token_losses(
+    gripper_motion: Tensor, opening_change: Tensor, gripper_weight: Tensor, targets: GripperTargets
+) -> dict[str, Tensor]:
+    """The gripper token's terms: ``gripper_token`` (motion error at the EE origin, L1 m, plus rotation
+    error, rad, plus opening-change error) and ``gripper_mask`` (BCE of ``gripper_weight (B, N)``
+    against ``targets.mask``). ``gripper_motion (B, 4, 4)`` in cam0, ``opening_change (B,)``. Samples
+    whose mask is empty (gripper out of view, or a padded future) are left out of both."""
+    if targets.ee_origin is None or targets.opening_change is None:
+        raise ValueError("gripper token losses need GripperTargets.ee_origin and .opening_change")
+    T_true = targets.T_motion.to(gripper_motion.dtype)
+    p = targets.ee_origin.to(gripper_motion.dtype)[..., None]  # (B, 3, 1)
+    moved = gripper_motion[:, :3, :3] @ p + gripper_motion[:, :3, 3:]
+    moved_true = T_true[:, :3, :3] @ p + T_true[:, :3, 3:]
+    translation = (moved - moved_true).abs().sum((1, 2))
+    # |R_pred - R_true|_F / sqrt(2) ~ the rotation angle for small errors, smooth at 0.
+    rotation = (gripper_motion[:, :3, :3] - T_true[:, :3, :3]).pow(2).sum((1, 2)).add(1e-12).sqrt() / 2**0.5
+    opening = (opening_change - targets.opening_change.to(opening_change.dtype)).abs()
+    valid = targets.mask.any(-1)  # (B,)
+    w = gripper_weight.clamp(1e-6, 1 - 1e-6)
+    bce = torch.nn.functional.binary_cross_entropy(w, targets.mask.to(w.dtype), reduction="none").mean(-1)
+    return {
+        "gripper_token": _masked_mean(translation + rotation + opening, valid),
+        "gripper_mask": _masked_mean(bce, valid),
+    }
 
 
 def pair_gripper_targets(batch: PairBatch, future_masks: bool = True, mesh: str = "collision") -> GripperTargets:

@@ -30,6 +30,7 @@ from gafmodel.geometry import (
     rotate_vectors,
     transform_points,
 )
+from gafmodel.gripper_motion import GripperMotionHead, blend_gripper_motion, rigid_motion
 from gafmodel.heads import MAX_PRIOR_VIEWS, GaussianHeads
 
 # Real spherical-harmonics basis constants, degrees 1..3 (degree 0 is the DC logit itself).
@@ -78,6 +79,9 @@ class Gaussians:
         opacities: ``(B, N)`` in [0, 1]. colors: ``(B, N, 3)`` RGB in [0, 1] (the DC colour).
         sh: ``(B, N, 3, (d+1)^2)`` colour logits per SH coefficient, or None for view-independent colour.
         n_views, height, width: the input layout behind the flat index.
+        gripper_motion: ``(B, 4, 4)`` the gripper token's rigid motion over dt in this frame, or None
+            (:mod:`gafmodel.gripper_motion`). opening_change: ``(B,)`` its opening change over dt.
+        gripper_weight: ``(B, N)`` in [0, 1], how much each Gaussian follows ``gripper_motion``.
     """
 
     means: Tensor
@@ -90,6 +94,9 @@ class Gaussians:
     n_views: int = 1
     height: int = 0
     width: int = 0
+    gripper_motion: Tensor | None = None
+    opening_change: Tensor | None = None
+    gripper_weight: Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -102,7 +109,11 @@ class Gaussians:
     def future(self) -> Gaussians:
         """The future Gaussians ``{mu + delta_mu, f}`` (same appearance; their own motion is zero)."""
         return dataclasses.replace(
-            self, means=self.means + self.delta_means, delta_means=torch.zeros_like(self.delta_means)
+            self,
+            means=self.means + self.delta_means,
+            delta_means=torch.zeros_like(self.delta_means),
+            gripper_motion=None,
+            opening_change=None,
         )
 
     def transform(self, T_new_from_old: Tensor) -> Gaussians:
@@ -112,11 +123,13 @@ class Gaussians:
         """
         T = T_new_from_old.to(self.means.dtype)
         q = matrix_to_quat(T[:, :3, :3])[:, None]  # (B, 1, 4)
+        motion = self.gripper_motion
         return dataclasses.replace(
             self,
             means=transform_points(T, self.means),
             delta_means=rotate_vectors(T, self.delta_means),
             quats=quat_multiply(q.expand_as(self.quats), self.quats),
+            gripper_motion=None if motion is None else T @ motion.to(T.dtype) @ invert_transform(T),
         )
 
     def to_world(self, T_cam_from_world_first: Tensor) -> Gaussians:
@@ -179,6 +192,7 @@ class Gaussians:
             self,
             means=g(self.means), delta_means=g(self.delta_means), quats=g(self.quats), scales=g(self.scales),
             opacities=g(self.opacities), colors=g(self.colors), sh=g(self.sh),
+            gripper_weight=g(self.gripper_weight),
         )  # fmt: skip
 
     def detach(self) -> Gaussians:
@@ -196,8 +210,11 @@ class Gaussians:
 class GaussianActionField(nn.Module):
     """GAF: ``forward(images (B, V, 3, H, W) in [0, 1], K (B, V, 3, 3)) -> Gaussians`` (V >= 2).
 
-    Backbone (:class:`gafmodel.backbone.Backbone`) + heads (:class:`gafmodel.heads.GaussianHeads`);
-    all outputs in the first input camera's frame.
+    Backbone (:class:`gafmodel.backbone.Backbone`) + heads (:class:`gafmodel.heads.GaussianHeads`)
+    [+ the gripper token, :class:`gafmodel.gripper_motion.GripperMotionHead`, when configured];
+    all outputs in the first input camera's frame. With ``gripper_token="images+state"`` the forward
+    also takes ``T_cam0_from_ee (B, 4, 4)`` (the current end-effector pose in that frame) and
+    ``opening (B,)`` in [0, 1]; :meth:`predict` reads both from a :class:`PairBatch`.
     """
 
     def __init__(self, config: GafModelConfig | None = None) -> None:
@@ -205,8 +222,33 @@ class GaussianActionField(nn.Module):
         self.config = config or GafModelConfig.preset("tiny")
         self.backbone = Backbone(self.config)
         self.heads = GaussianHeads(self.config)
+        self.gripper_head = GripperMotionHead(self.config) if self.config.gripper_token != "off" else None
 
-    def forward(self, images: Tensor, K: Tensor) -> Gaussians:
+    @property
+    def needs_state(self) -> bool:
+        """Whether :meth:`forward` needs the end-effector pose and opening (``gripper_token=images+state``)."""
+        return self.config.gripper_token == "images+state"
+
+    def predict(self, batch: PairBatch) -> Gaussians:
+        """The Gaussians of a :class:`PairBatch`'s inputs, with the end-effector inputs (and, with
+        ``images+state``, the gripper's mesh mask) from its state at t and its calibration."""
+        if not self.needs_state or batch.state is None:
+            return self(batch.inputs, batch.K_inputs)
+        T_cam0_from_ee, opening = ee_in_cam0(batch.T_cam_from_world_inputs[:, 0], batch.state[:, 0])
+        H, W = batch.inputs.shape[-2:]
+        mask = gripper_input_mask(batch.K_inputs, batch.T_cam_from_world_inputs, batch.state[:, 0], H, W)
+        return self(batch.inputs, batch.K_inputs, T_cam0_from_ee, opening, mask)
+
+    def forward(
+        self,
+        images: Tensor,
+        K: Tensor,
+        T_cam0_from_ee: Tensor | None = None,
+        opening: Tensor | None = None,
+        gripper_mask: Tensor | None = None,
+    ) -> Gaussians:
+        """``gripper_mask (B, V, H, W)`` bool, with a gripper token only: the gripper's pixels (the mesh at
+        the current pose, :func:`gripper_input_mask`) replace the learned gripper weight."""
         if images.dim() != 5 or images.shape[2] != 3:
             raise ValueError(f"images must be (B, V, 3, H, W), got {tuple(images.shape)}")
         B, V, _, H, W = images.shape
@@ -220,10 +262,26 @@ class GaussianActionField(nn.Module):
         def flat(x: Tensor) -> Tensor:  # (B, V, H, W, ...) -> (B, V*H*W, ...)
             return x.reshape(B, V * H * W, *x.shape[4:])
 
+        means, delta = flat(out.means), flat(out.delta_means)
+        motion = opening_change = weight = None
+        if self.gripper_head is not None and out.gripper_weight is not None:
+            p = self.config.patch_size
+            grid = (H // p, W // p)
+            translation, rotvec, opening_change = self.gripper_head(hooks[-1], grid, T_cam0_from_ee, opening)
+            origin = None if T_cam0_from_ee is None else T_cam0_from_ee[:, :3, 3]
+            motion = rigid_motion(translation, rotvec, origin)
+            weight = flat(out.gripper_weight)
+            if gripper_mask is not None:
+                if tuple(gripper_mask.shape) != (B, V, H, W):
+                    shape = tuple(gripper_mask.shape)
+                    raise ValueError(f"gripper_mask must be (B, V, H, W) = {(B, V, H, W)}, got {shape}")
+                weight = flat(gripper_mask.to(means.dtype))
+            delta = blend_gripper_motion(means, delta, weight, motion)
         return Gaussians(
-            means=flat(out.means), delta_means=flat(out.delta_means), quats=flat(out.quats),
+            means=means, delta_means=delta, quats=flat(out.quats),
             scales=flat(out.scales), opacities=flat(out.opacities), colors=flat(out.colors),
             sh=None if out.sh is None else flat(out.sh), n_views=V, height=H, width=W,
+            gripper_motion=motion, opening_change=opening_change, gripper_weight=weight,
         )  # fmt: skip
 
     @property
@@ -265,10 +323,14 @@ class GaussianActionField(nn.Module):
         return out
 
     def param_groups(self, lr: float, backbone_lr_scale: float = 0.1) -> list[dict[str, Any]]:
-        """Optimizer groups: the backbone at ``lr * backbone_lr_scale``, the heads at ``lr`` (paper: 0.1)."""
+        """Optimizer groups: the backbone at ``lr * backbone_lr_scale``, the heads (and the gripper token)
+        at ``lr`` (paper: 0.1)."""
+        heads = list(self.heads.parameters())
+        if self.gripper_head is not None:
+            heads += list(self.gripper_head.parameters())
         return [
             {"params": list(self.backbone.parameters()), "lr": lr * backbone_lr_scale},
-            {"params": list(self.heads.parameters()), "lr": lr},
+            {"params": heads, "lr": lr},
         ]
 
 
@@ -307,6 +369,30 @@ class PairBatch:
                 if isinstance(getattr(self, f.name), Tensor)
             },
         )
+
+
+def ee_in_cam0(T_cam0_from_world: Tensor, state: Tensor) -> tuple[Tensor, Tensor]:
+    """``T_cam0_from_ee (B, 4, 4)`` and opening ``(B,)`` from 8-d states ``(B, 8)`` (position m,
+    quaternion x, y, z, w, opening) and the first input camera's ``T_cam_from_world (B, 4, 4)``."""
+    from gafmodel.motion_supervision import ee_from_state
+
+    T_world_from_ee, opening = ee_from_state(state)
+    return T_cam0_from_world.float() @ T_world_from_ee, opening
+
+
+def gripper_input_mask(
+    K: Tensor, T_cam_from_world: Tensor, state: Tensor, height: int, width: int, mesh: str = "collision"
+) -> Tensor:
+    """The gripper's pixels ``(B, V, height, width)`` bool in the input views ``K (B, V, 3, 3)``,
+    ``T_cam_from_world (B, V, 4, 4)``: the gripper mesh rendered at the states ``(B, 8)`` at t
+    (end-effector pose and opening)."""
+    from gafmodel.gripper import render_gripper
+    from gafmodel.motion_supervision import ee_from_state
+
+    T_world_from_ee, opening = ee_from_state(state)
+    T_cam_from_ee = T_cam_from_world.float() @ T_world_from_ee[:, None]
+    with torch.no_grad():
+        return render_gripper(T_cam_from_ee, K.float(), width, height, opening, mesh).mask
 
 
 DEFAULT_INPUT_CAMERAS = ("front_left", "front_right")

@@ -123,9 +123,8 @@ def train(
         sched.step()
         elapsed = time.perf_counter() - t0
         if step % log_every == 0 or step == steps:
-            extra = " ".join(
-                f"{k}={out[k]:.4f}" for k in ("gripper_flow", "gripper_depth", "gripper_future") if k in out
-            )
+            terms = ("gripper_flow", "gripper_depth", "gripper_future", "gripper_token", "gripper_mask")
+            extra = " ".join(f"{k}={out[k]:.4f}" for k in terms if k in out)
             print(f"{step:6d} {elapsed:7.1f} {out['loss']:9.5f} {out['mse_now']:9.5f} "
                   f"{out['mse_future']:10.5f} {extra}")  # fmt: skip
             curve.append({"step": step, "time_s": round(elapsed, 1), **out})
@@ -238,7 +237,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         first = split_pair(as_float(train_samples[0]), names)
         model = make_model(
             args.preset, args.seed, first.T_cam_from_world_inputs[0], start_plane_height(args),
-            init_scale=0.005, scale_max_px=args.scale_max_px,
+            init_scale=0.005, scale_max_px=args.scale_max_px, gripper_token=args.gripper_token,
         )  # fmt: skip
         curve = train(
             model, train_samples, names, args.steps, args.lr, args.batch_size, args.views_per_step,
@@ -253,6 +252,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             prior_plane_height=start_plane_height(args),
             motion_supervision=not args.paper_loss, loss_gripper_flow=args.gripper_flow,
             loss_gripper_depth=args.gripper_depth, loss_gripper_future=args.gripper_future,
+            gripper_token=args.gripper_token, loss_gripper_token=args.gripper_token_weight,
+            loss_gripper_mask=args.gripper_mask_weight,
         )  # fmt: skip
         print(f"wrote the world-model policy checkpoint {path}")
     lpips_net = load_lpips()

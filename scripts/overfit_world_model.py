@@ -181,12 +181,12 @@ def train_step(
     k = min(views_per_step, M)
     idx = torch.randperm(M, generator=gen)[:k]
     sub = _subset(batch, idx, render_scale)
-    g = model(sub.inputs, sub.K_inputs)
+    g = model.predict(sub)
     rendered, _ = render_targets(g, sub, background=background)
     gripper = None
     if loss_fn.uses_gripper:  # motion supervision: targets from the states at t and t + dt
         gripper = pair_gripper_targets(sub, future_masks=loss_fn.gripper_weights["gripper_future"] > 0)
-    out = loss_fn(rendered, sub.targets, g.means, g.delta_means, gripper)
+    out = loss_fn(rendered, sub.targets, g.means, g.delta_means, gripper, gaussians=g)
     optimizer.zero_grad(set_to_none=True)
     out["loss"].backward()
     torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -208,7 +208,7 @@ def evaluate(
     ``psnr_per_camera`` has every camera.
     """
     model.eval()
-    g = model(batch.inputs, batch.K_inputs)
+    g = model.predict(batch)
     rendered, _ = render_targets(g, batch, background=background)
     rendered = rendered.clamp(0, 1)
     from gafmodel.metrics import psnr
@@ -298,6 +298,8 @@ def add_start_arguments(ap: argparse.ArgumentParser) -> None:
 #: Default weights of the motion supervision (gripper flow, gripper depth, gripper future) in the
 #: scripts; ``--paper-loss`` sets all three to 0 (the paper's photometric loss).
 GRIPPER_WEIGHTS = (1.0, 0.1, 1.0)
+#: Default weights of the gripper token's terms (token motion, gripper mask), used with --gripper-token.
+GRIPPER_TOKEN_WEIGHTS = (1.0, 0.1)
 
 
 def add_loss_arguments(ap: argparse.ArgumentParser) -> None:
@@ -307,17 +309,25 @@ def add_loss_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--gripper-depth", type=float, default=d, help=f"gripper depth weight (default {d})")
     ap.add_argument("--gripper-future", type=float, default=u, help=f"gripper-masked future MSE weight (default {u})")
     ap.add_argument("--paper-loss", action="store_true", help="no motion supervision: the paper's loss only")
+    tw, mw = GRIPPER_TOKEN_WEIGHTS
+    ap.add_argument(
+        "--gripper-token", default="off", choices=["off", "images", "images+state"],
+        help="the gripper's motion as one rigid transform (gafmodel.gripper_motion; default off)",
+    )  # fmt: skip
+    ap.add_argument("--gripper-token-weight", type=float, default=tw, help=f"gripper token weight (default {tw})")
+    ap.add_argument("--gripper-mask-weight", type=float, default=mw, help=f"gripper mask BCE weight (default {mw})")
 
 
 def gripper_loss_weights(args: argparse.Namespace) -> dict[str, float]:
     """``GafLoss`` keyword arguments of :func:`add_loss_arguments`' options."""
-    if args.paper_loss:
-        return {"gripper_flow_weight": 0.0, "gripper_depth_weight": 0.0, "gripper_future_weight": 0.0}
-    return {
+    weights = {
         "gripper_flow_weight": args.gripper_flow,
         "gripper_depth_weight": args.gripper_depth,
         "gripper_future_weight": args.gripper_future,
+        "gripper_token_weight": args.gripper_token_weight,
+        "gripper_mask_weight": args.gripper_mask_weight,
     }
+    return {k: 0.0 if args.paper_loss else float(v) for k, v in weights.items()}
 
 
 def start_plane_height(args: argparse.Namespace) -> float | None:
@@ -357,6 +367,7 @@ def overfit(
     pyramid: Sequence[int] = (1, 2, 4, 8),
     scale_max_px: float | None = None,
     gripper_weights: dict[str, float] | None = None,
+    gripper_token: str = "off",
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Overfit one pair; returns ``{"history": [...], "final": metrics, "rendered", "batch", "model"}``.
@@ -369,7 +380,8 @@ def overfit(
     one pair MSE is the target. ``supervise_inputs`` adds the input cameras (at t and t + dt) to the
     targets; the reported ``psnr_now``/``psnr_future`` are over the other (novel) cameras only.
     ``scene_priors`` / ``plane_height``: the starting geometry (see :func:`make_model`).
-    ``gripper_weights``: ``GafLoss``'s motion-supervision weights (None: the paper's loss).
+    ``gripper_weights``: ``GafLoss``'s motion-supervision weights (None: the paper's loss);
+    ``gripper_token``: the model's (:mod:`gafmodel.gripper_motion`).
     Evaluation always renders every target at full resolution.
     """
     targets = list(camera_names) if supervise_inputs else None
@@ -381,6 +393,7 @@ def overfit(
         plane_height,
         init_scale=init_scale,
         scale_max_px=scale_max_px,
+        gripper_token=gripper_token,
     )
     loss_fn = GafLoss(
         lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None, pyramid=tuple(pyramid),
@@ -463,6 +476,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         plane_height=start_plane_height(args), pyramid=args.pyramid,
         scale_max_px=args.scale_max_px,
         gripper_weights=gripper_loss_weights(args) if "state" in sample else None,  # synthetic: no state
+        gripper_token=args.gripper_token if "state" in sample else "off",
     )  # fmt: skip
     out = Path(args.out)
     png = save_picture(out / "overfit.png", res["batch"], res["rendered"])

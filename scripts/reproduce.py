@@ -313,6 +313,54 @@ def reference_rollouts(
     }
 
 
+def lerobot_eval_command(
+    ckpt: Path | str,
+    task: str,
+    seeds: range,
+    out: Path,
+    image_size: int,
+    n_novel: int,
+    device: str = "cpu",
+    env_extra: list[str] | None = None,
+    episode_length: int | None = None,
+) -> list[str]:
+    """The ``lerobot-eval`` command of ``ckpt`` on ``seeds`` of ``task`` in the ``gaf_pybullet`` env
+    (consecutive seeds: with ``--eval.batch_size=1`` episode i gets seed ``seeds.start + i``)."""
+    return [
+        str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", f"--policy.device={device}",
+        "--env.type=gaf_pybullet", f"--env.task={task}", f"--env.observation_width={image_size}",
+        f"--env.observation_height={image_size}", f"--env.n_novel={n_novel}", *(env_extra or []),
+        *([f"--env.episode_length={episode_length}"] if episode_length else []),
+        f"--env.clip_log={out / 'clipped.jsonl'}",
+        f"--eval.n_episodes={len(seeds)}", "--eval.batch_size=1", f"--output_dir={out}", f"--seed={seeds.start}",
+    ]  # fmt: skip
+
+
+def read_eval_successes(out: Path, seeds: range) -> dict[str, Any]:
+    """Success rate, per-episode successes, seeds and clipped steps of a :func:`lerobot_eval_command` run
+    written to ``out``; ValueError when its episode count is not ``len(seeds)``."""
+    info = out / "eval_info.json"
+    d = json.loads(info.read_text())
+    # lerobot-eval 0.6.1 keeps per-episode successes under per_task[i]["metrics"], in episode order;
+    # with --eval.batch_size=1 episode i ran seed seeds.start + i.
+    successes = [bool(x) for t in d.get("per_task") or [] for x in t.get("metrics", {}).get("successes") or []]
+    if len(successes) != len(seeds):
+        raise ValueError(f"{len(successes)} episodes in {info}, expected {len(seeds)}")
+    clipped: dict[int, int] = {}
+    clip_log = out / "clipped.jsonl"
+    if clip_log.is_file():
+        for line in clip_log.read_text().splitlines():
+            rec = json.loads(line)
+            clipped[rec["seed"]] = int(rec["clipped_steps"])
+    return {
+        "pc_success": float(d["overall"]["pc_success"]),
+        "n_episodes": len(successes),
+        "successes": successes,
+        "seeds": list(seeds),
+        "clipped_steps": [clipped.get(s) for s in seeds],
+    }
+
+
 class StepFailed(RuntimeError):
     pass
 
@@ -445,14 +493,9 @@ class Runner:
     def eval_command(self, ckpt: Path, task: str, seeds: range, env_extra: list[str], out: Path) -> list[str]:
         """The ``lerobot-eval`` command of ``ckpt`` on ``seeds`` (consecutive: episode i gets seed start + i)."""
         b = self.b
-        return [
-            str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", f"--policy.device={b.device}",
-            "--env.type=gaf_pybullet", f"--env.task={task}", f"--env.observation_width={b.image_size}",
-            f"--env.observation_height={b.image_size}", f"--env.n_novel={b.n_novel}", *env_extra,
-            *([f"--env.episode_length={b.eval_episode_length}"] if b.eval_episode_length else []),
-            f"--env.clip_log={out / 'clipped.jsonl'}",
-            f"--eval.n_episodes={len(seeds)}", "--eval.batch_size=1", f"--output_dir={out}", f"--seed={seeds.start}",
-        ]  # fmt: skip
+        return lerobot_eval_command(
+            ckpt, task, seeds, out, b.image_size, b.n_novel, b.device, env_extra, b.eval_episode_length
+        )
 
     def evaluate(self, name: str, ckpt: Path, task: str, seeds: range, env_extra: list[str]) -> dict:
         """Roll ``ckpt`` out on ``seeds``: success rate, per-episode successes, seeds and clipped steps."""
@@ -462,25 +505,10 @@ class Runner:
             if out.exists():
                 shutil.rmtree(out)
             self.sh(f"eval_{name}", self.eval_command(ckpt, task, seeds, env_extra, out))
-        d = json.loads(info.read_text())
-        # lerobot-eval 0.6.1 keeps per-episode successes under per_task[i]["metrics"], in episode order;
-        # with --eval.batch_size=1 episode i ran seed seeds.start + i.
-        successes = [bool(x) for t in d.get("per_task") or [] for x in t.get("metrics", {}).get("successes") or []]
-        if len(successes) != len(seeds):
-            raise StepFailed(f"eval_{name}: {len(successes)} episodes in {info}, expected {len(seeds)}")
-        clipped: dict[int, int] = {}
-        clip_log = out / "clipped.jsonl"
-        if clip_log.is_file():
-            for line in clip_log.read_text().splitlines():
-                rec = json.loads(line)
-                clipped[rec["seed"]] = int(rec["clipped_steps"])
-        return {
-            "pc_success": float(d["overall"]["pc_success"]),
-            "n_episodes": len(successes),
-            "successes": successes,
-            "seeds": list(seeds),
-            "clipped_steps": [clipped.get(s) for s in seeds],
-        }
+        try:
+            return read_eval_successes(out, seeds)
+        except ValueError as e:
+            raise StepFailed(f"eval_{name}: {e}") from None
 
     # ── sections ─────────────────────────────────────────────────────────
     def per_task(self, task: str) -> dict[str, Any]:

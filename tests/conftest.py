@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 from pathlib import Path
 
 import pytest
@@ -11,7 +12,31 @@ import pytest
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("SVT_LOG", "1")
 
-from gaf_testing import write_tiny
+
+def _cache_bytecode() -> None:
+    """Keep compiled bytecode in a cache outside the tree when the environment forbids writing it.
+
+    With ``PYTHONDONTWRITEBYTECODE`` set and no ``PYTHONPYCACHEPREFIX``, every subprocess a test starts
+    (``lerobot-train``, ``lerobot-eval``, ``gafdata``, ``scripts/*.py``) compiles torch, transformers,
+    diffusers and LeRobot from source again: about two thirds of the ~13 s it takes to import LeRobot.
+    This test process and its subprocesses (through the environment) then write and reuse bytecode under
+    ``GAF_TEST_PYCACHE`` (default ``~/.cache/gaf/pycache``); nothing is written beside the sources, and
+    stale entries are recompiled as usual. ``GAF_TEST_PYCACHE=off`` leaves the environment as it is.
+    """
+    where = os.environ.get("GAF_TEST_PYCACHE", "")
+    if where == "off" or not sys.dont_write_bytecode or sys.pycache_prefix:
+        return
+    cache_home = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    prefix = Path(where) if where else cache_home / "gaf" / "pycache"
+    prefix.mkdir(parents=True, exist_ok=True)
+    os.environ["PYTHONPYCACHEPREFIX"] = sys.pycache_prefix = str(prefix)
+    os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+    sys.dont_write_bytecode = False
+
+
+_cache_bytecode()
+
+from gaf_testing import write_tiny  # noqa: E402  (after _cache_bytecode: its imports are cached too)
 
 
 @pytest.fixture(scope="session")

@@ -14,7 +14,8 @@ installed client (``huggingface_hub`` 1.x, Xet disabled with ``HF_HUB_DISABLE_XE
 
 Every commit is atomic: it applies all its operations or none. :meth:`HubServer.fail` makes the next
 matching request fail halfway (the server reads part of the body, then drops the connection), to test
-interrupted pushes. Writes need ``Authorization: Bearer <token>`` when the server has a token; requests
+interrupted pushes; :meth:`HubServer.stall` makes requests hang and :meth:`HubServer.answer` makes them
+get an HTTP error status. Writes need ``Authorization: Bearer <token>`` when the server has a token; requests
 are recorded (method, path, whether a token came) in :attr:`HubServer.requests`, never the token itself.
 
 Use it as a context manager::
@@ -122,6 +123,7 @@ class HubServer:
         self.requests: list[tuple[str, str, bool]] = []
         self._failures: list[_Failure] = []
         self._stalls: list[tuple[str, re.Pattern[str], float]] = []
+        self._answers: list[tuple[str, re.Pattern[str], int]] = []
         self._released = threading.Event()  # set on stop: stalled handlers return
         self._lock = threading.RLock()
         self._httpd = ThreadingHTTPServer(("127.0.0.1", 0), _make_handler(self))
@@ -162,6 +164,16 @@ class HubServer:
         the server stops) before it is read or answered: a Hub that accepts and then goes silent."""
         with self._lock:
             self._stalls.append((method.upper(), re.compile(path_regex), float(seconds)))
+
+    def answer(self, method: str, path_regex: str, status: int) -> None:
+        """Make every request ``method`` whose path matches ``path_regex`` get an error ``status`` (a
+        Hub with a server error: 500, 503) instead of its answer."""
+        with self._lock:
+            self._answers.append((method.upper(), re.compile(path_regex), int(status)))
+
+    def _answer_for(self, method: str, path: str) -> int | None:
+        with self._lock:
+            return next((code for m, pat, code in self._answers if m == method and pat.search(path)), None)
 
     def _stall_for(self, method: str, path: str) -> float:
         with self._lock:
@@ -274,6 +286,12 @@ def _make_handler(hub: HubServer) -> type[BaseHTTPRequestHandler]:
             stall = hub._stall_for(method, path)
             if stall and hub._released.wait(stall):
                 self.close_connection = True
+                return
+            status = hub._answer_for(method, path)
+            if status is not None:
+                if method in ("POST", "PUT", "DELETE"):
+                    self._body(False)
+                self._error(status, f"injected server error {status}")
                 return
             fail = hub._should_fail(method, path)
             try:

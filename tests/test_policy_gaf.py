@@ -310,3 +310,31 @@ def test_dataset_action_bounds_cover_the_datasets_chunks(tiny_png_dataset):
     inside = (v >= torch.tensor(low, dtype=v.dtype)) & (v <= torch.tensor(high, dtype=v.dtype))
     assert float(inside.double().mean()) > 0.95
     assert all(h - lo >= 0.02 - 1e-9 for lo, h in zip(low[:3], high[:3], strict=True))
+
+
+def test_gripper_token_trains_acts_and_carries_into_the_refiner(tmp_path):
+    """``--policy.gripper_token=images+state``: the world-model loss has the token's terms, the init
+    action reads the token (from the current state only), and a refiner adopts its world model's token."""
+    torch.manual_seed(0)
+    with pytest.raises(ValueError, match="gripper_token"):
+        _config(stage="world_model", gripper_token="yes")
+    policy = GafPolicy(_config(stage="world_model", gripper_token="images+state"))
+    assert policy.gaf.gripper_head is not None
+    loss, info = policy.forward(syn.batch(2, SIZE, time_steps=2))
+    assert torch.isfinite(loss) and {"gripper_token", "gripper_mask"} <= set(info)
+    loss.backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.gaf.gripper_head.parameters())
+    policy.eval()
+    with torch.no_grad():  # a token that moves the EE 10 cm along camera 1's x axis
+        policy.gaf.gripper_head.mlp[-1].bias.copy_(torch.tensor([1.0, 0, 0, 0, 0, 0, 0]))
+    obs = syn.batch(1, SIZE, seed=2)
+    chunk = policy.predict_action_chunk(obs)
+    lay = calibration_layout(policy.config.calibration_names)
+    T_cam0_from_world = obs["observation.calibration"][0, lay["front_left"][1]].reshape(4, 4)
+    x_cam0_in_world = T_cam0_from_world[0, :3]
+    step = chunk[0, -1, :3] - obs["observation.state"][0, :3]
+    assert torch.allclose(step, 0.1 * x_cam0_in_world, atol=2e-3)
+    policy.save_pretrained(tmp_path / "wm")
+    refiner = GafPolicy(_config(stage="refiner", world_model_path=str(tmp_path / "wm")))
+    assert refiner.config.gripper_token == "images+state" and refiner.gaf.gripper_head is not None
+    assert torch.equal(refiner.gaf.gripper_head.mlp[-1].bias, policy.gaf.gripper_head.mlp[-1].bias)

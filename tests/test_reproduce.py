@@ -1,4 +1,10 @@
-"""scripts/reproduce.py end to end at the smoke budget: every section runs and lands in the report."""
+"""scripts/reproduce.py end to end at the smoke budget: every section runs and lands in the report.
+
+The run is the smoke budget with two sizes cut (``SMOKE_CUTS``) that change no code path: a 1x1 spatial
+grid (2 ``lerobot-eval`` runs instead of 8; ``test_reproduce_stats`` checks the full grid's commands
+without running them) and the cpu budget's narrower diffusion UNet (LeRobot's default has 293M
+parameters, a 1.1 GB checkpoint that each diffusion rollout loads).
+"""
 
 from __future__ import annotations
 
@@ -11,12 +17,30 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
+#: ``Budget`` fields replaced in the smoke budget of the run below.
+SMOKE_CUTS = {
+    "grid": 1,
+    "diffusion_extra": ["--policy.down_dims=[128,256,512]", "--policy.horizon=16", "--policy.n_action_steps=8",
+                        "--policy.noise_scheduler_type=DDIM", "--policy.num_inference_steps=2"],
+}  # fmt: skip
+
+# Loads the script as a module, replaces the smoke budget's fields given as JSON in argv[2], runs main.
+_RUN_WITH_CUTS = """
+import dataclasses, importlib.util, json, sys
+spec = importlib.util.spec_from_file_location("reproduce", sys.argv[1])
+rp = importlib.util.module_from_spec(spec)
+sys.modules["reproduce"] = rp
+spec.loader.exec_module(rp)
+rp.BUDGETS["smoke"] = dataclasses.replace(rp.BUDGETS["smoke"], **json.loads(sys.argv[2]))
+sys.exit(rp.main(sys.argv[3:]))
+"""
+
 
 @pytest.mark.slow
 def test_reproduce_smoke(tmp_path):
     results = tmp_path / "results.md"
-    cmd = [sys.executable, str(REPO / "scripts" / "reproduce.py"), "--budget", "smoke", "--out", str(tmp_path / "w"),
-           "--results", str(results)]  # fmt: skip
+    cmd = [sys.executable, "-c", _RUN_WITH_CUTS, str(REPO / "scripts" / "reproduce.py"), json.dumps(SMOKE_CUTS),
+           "--budget", "smoke", "--out", str(tmp_path / "w"), "--results", str(results)]  # fmt: skip
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     text = results.read_text()
@@ -33,4 +57,6 @@ def test_reproduce_smoke(tmp_path):
     assert "95 % CI" in text and "McNemar p" in text and "reference: hold still" in text
     assert set(report["multitask"]) == {"push_button", "close_laptop"}
     assert report["recon"]["push_button"]["current_psnr"] > 0
+    assert {c["method"] for c in report["spatial"]["cells"]} == {"gaf", "diffusion"}
     assert (results.parent / "results" / "spatial.png").is_file()
+    assert "--policy.down_dims=[128,256,512]" in text  # the cuts reached the run

@@ -230,3 +230,27 @@ def test_evaluate_reads_what_lerobot_eval_writes(tmp_path):
     assert res["successes"] == [True, True] and res["n_episodes"] == 2 and res["pc_success"] == 100.0
     assert res["seeds"] == list(seeds) and res["clipped_steps"] == [0, 0]
     assert rp.format_rate(res) == "2/2 (100 %, 95 % CI 34–100)"
+
+
+def test_spatial_rolls_each_arm_out_at_every_grid_position(tmp_path, monkeypatch):
+    """The smoke budget's 2x2 grid: one ``lerobot-eval`` per arm and position, each with its placement
+    (the end-to-end smoke test runs a 1x1 grid), and the section's picture and lines in the report."""
+    runner, calls, _ = _dry_runner(tmp_path, "smoke", monkeypatch)
+    runner.per_task("push_button")  # the checkpoints the section rolls out
+    calls.clear()
+    sp = runner.spatial()
+    evals = {name: cmd for name, cmd in calls if name.startswith("eval_spatial_push_button_")}
+    assert len(evals) == len(calls) == 2 * 2 * 2
+    for name, cmd in evals.items():
+        arm = "diffusion" if "_diffusion_" in name else "gaf"
+        assert _flag(cmd, "policy.path").endswith(f"push_button_{arm}/checkpoints/last/pretrained_model"), cmd
+        assert _flag(cmd, "env.cameras") == ("inputs" if arm == "diffusion" else None), cmd
+        assert int(_flag(cmd, "eval.n_episodes")) == 1
+    placements = {_flag(cmd, "env.placement") for cmd in evals.values()}
+    assert len(placements) == 4 and all(p.endswith(",nan") for p in placements)
+    assert sorted(c["method"] for c in sp["cells"]) == ["diffusion"] * 4 + ["gaf"] * 4
+    report = {"errors": {}, "seconds": 1.0, "spatial": sp}
+    rp.write_report(report, runner, tmp_path / "results.md", "python scripts/reproduce.py --budget smoke")
+    text = (tmp_path / "results.md").read_text()
+    assert "## Spatial generalisation: push_button" in text and "- gaf: 4/4 grid positions succeeded" in text
+    assert (tmp_path / "results" / "spatial.png").is_file()

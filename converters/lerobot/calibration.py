@@ -128,7 +128,7 @@ def load_calibration_yaml(path: str | Path) -> dict[str, CameraCalibration]:
         data = yaml.safe_load(path.read_text())
     except FileNotFoundError as e:
         raise ConversionError(f"{path}: calibration file not found (--calibration)") from e
-    except yaml.YAMLError as e:
+    except (yaml.YAMLError, UnicodeDecodeError) as e:
         mark = getattr(e, "problem_mark", None)
         at = f" at line {mark.line + 1}" if mark is not None else ""
         raise ConversionError(f"{path}: not valid YAML{at}") from e

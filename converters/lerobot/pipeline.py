@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from converters.lerobot.calibration import CameraCalibration, calibration_from_info, load_calibration_yaml
-from gafdata.errors import ConversionError, GafDataError, NotADatasetError
+from gafdata.errors import ConversionError, GafDataError, NotADatasetError, parse_problem
 from gafdata.geometry import (
     invert_transform,
     make_transform,
@@ -104,8 +104,8 @@ def _read_info(root: Path) -> dict[str, Any]:
         return json.loads(path.read_text())
     except FileNotFoundError as e:
         raise NotADatasetError(f"{root}: not a LeRobot dataset (no meta/info.json)") from e
-    except json.JSONDecodeError as e:
-        raise ConversionError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from e
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ConversionError(f"{path}: not valid JSON ({parse_problem(e)})") from e
 
 
 def _check_version(info: dict[str, Any], where: str) -> None:
@@ -232,11 +232,14 @@ def open_source(inp: str, revision: str | None = None, episodes: str | None = No
 
         repo_id = inp
         with _hub_errors(
-            "download of", repo_id, "pass a local LeRobot dataset folder instead, or check the repo id"
+            "download of",
+            repo_id,
+            "check the repo id, pass --source-revision for another branch, tag or commit, or convert a local "
+            "LeRobot dataset folder (its root, with meta/info.json) instead",
         ):
             try:
                 from huggingface_hub import hf_hub_download
-                from huggingface_hub.errors import EntryNotFoundError
+                from huggingface_hub.errors import EntryNotFoundError, LocalEntryNotFoundError
 
                 info = json.loads(
                     Path(
@@ -246,6 +249,8 @@ def open_source(inp: str, revision: str | None = None, episodes: str | None = No
                 _check_version(info, repo_id)
                 try:
                     hf_hub_download(repo_id, "meta/gaf.json", repo_type="dataset", revision=revision)
+                except LocalEntryNotFoundError:
+                    raise  # no answer from the Hub: not a sign that the file is absent
                 except EntryNotFoundError:
                     pass
                 else:
@@ -258,8 +263,10 @@ def open_source(inp: str, revision: str | None = None, episodes: str | None = No
             except GafDataError:
                 raise
             except Exception as e:
-                if type(e).__module__.startswith(("huggingface_hub", "httpx")):
-                    raise
+                import httpx
+
+                if type(e).__module__.startswith(("huggingface_hub", "httpx")) or isinstance(e, httpx.TransportError):
+                    raise  # the Hub's answer (or gaf's timeout): _hub_errors names the endpoint
                 raise ConversionError(
                     f"{repo_id}: LeRobot cannot open this dataset ({type(e).__name__}: {e})"
                 ) from e
@@ -826,6 +833,7 @@ def _masks(
 def convert(inputs: list[str], args: argparse.Namespace) -> Path:
     """Convert one LeRobot dataset (folder or repo id) into ``args.out``; returns the published path."""
     from converters.lerobot.kinematics import UrdfKinematics, parse_base_pose
+    from gafdata.disk import estimate_bytes
     from gafdata.profile import DEFAULT_DT_FRAMES, CameraSpec
     from gafdata.writer import FramePairWriter
 
@@ -884,24 +892,37 @@ def convert(inputs: list[str], args: argparse.Namespace) -> Path:
         if wrist_needs_pose:
             source_meta["wrist_cameras"] = wrist_needs_pose
         specs = [CameraSpec(c.name, c.role, c.width, c.height) for c in cams]
+        video = not getattr(args, "images", False)
+        pixels = sum(ep.stop - ep.start for ep in src.episodes) * sum(c.width * c.height for c in cams)
+        resume = bool(getattr(args, "resume", False))
         with FramePairWriter.create(
             args.out,
+            space_needed=estimate_bytes(pixels, "libsvtav1" if video else "png", mask_pixels=pixels if masks else 0),
+            resume=resume,
+            keep_partial=resume,
             fps=src.fps,
             cameras=specs,
             source=source_meta,
             dt_frames=dt,
-            video=not getattr(args, "images", False),
+            video=video,
             masks=masks,
             robot_type=src.info.get("robot_type"),
             static_calibration=static_cal,
             overwrite=bool(getattr(args, "overwrite", False)),
         ) as writer:
             for ep in src.episodes:
+                if episode_source_id(ep) in writer.completed_sources:
+                    continue  # converted before the interruption (--resume)
                 _write_episode(writer, src, ep, cams, state_key, state_reader, action_reader, masks)
         return Path(args.out)
     finally:
         if kin is not None:
             kin.close()
+
+
+def episode_source_id(ep: SourceEpisode) -> str:
+    """What the writer records for a converted episode, so that ``--resume`` skips it."""
+    return f"episode_{ep.index}"
 
 
 def _write_episode(
@@ -955,4 +976,4 @@ def _write_episode(
             task=src.tasks.get(int(task_idx[i]), ""),
             masks={c: mask[c][i] for c in mask} if mask is not None else None,
         )
-    writer.save_episode(source_id=f"episode_{ep.index}")
+    writer.save_episode(source_id=episode_source_id(ep))

@@ -64,4 +64,5 @@ def convert(inputs: list[str], args: argparse.Namespace) -> Path:
         cameras=[c.strip() for c in cams.split(",") if c.strip()] if cams else None,
         size=getattr(args, "pybullet_size", None),
         masks=not getattr(args, "pybullet_no_masks", False),
+        resume=bool(getattr(args, "resume", False)),
     )

@@ -24,6 +24,7 @@ import pybullet as p
 from converters.pybullet.cameras import DEFAULT_NOVEL, DEFAULT_SIZE, default_rig
 from converters.pybullet.scene import EE_LINK_NAME, FINGER_JOINTS, FINGER_MAX, PHYSICS_HZ
 from converters.pybullet.sim import TaskSim
+from gafdata.disk import check_writable
 from gafdata.errors import GafDataError
 
 MANIFEST_NAME = "scene.json"
@@ -114,6 +115,7 @@ def record_demos(
 
     make_task(task)
     out = Path(out)
+    check_writable(out, inside=True)  # before any simulation
     if episodes < 1:
         raise GafDataError(f"--episodes {episodes}: record at least one episode")
     if out.exists() and any(out.iterdir()):

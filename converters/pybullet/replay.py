@@ -18,6 +18,7 @@ Its layout, as PyBullet writes it:
 
 from __future__ import annotations
 
+import itertools
 import json
 import struct
 from dataclasses import dataclass
@@ -26,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from gafdata.errors import ConversionError, RecordingError
+from gafdata.errors import ConversionError, RecordingError, parse_problem
 
 MANIFEST_NAME = "scene.json"
 MANIFEST_FORMAT = "gaf-pybullet-demo"
@@ -160,7 +161,7 @@ def is_demo_folder(path: str | Path) -> bool:
         return False
     try:
         return json.loads(ms[0].read_text()).get("format") == MANIFEST_FORMAT
-    except (OSError, json.JSONDecodeError, AttributeError):
+    except (OSError, ValueError, AttributeError):  # ValueError: not JSON, not even text
         return False
 
 
@@ -168,8 +169,8 @@ def load_manifest(path: Path) -> dict[str, Any]:
     """Read and check a scene manifest; errors name the file and the field."""
     try:
         m = json.loads(Path(path).read_text())
-    except json.JSONDecodeError as e:
-        raise ConversionError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from e
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ConversionError(f"{path}: not valid JSON ({parse_problem(e)})") from e
     if not isinstance(m, dict) or m.get("format") != MANIFEST_FORMAT:
         raise ConversionError(f"{path}: field 'format' must be {MANIFEST_FORMAT!r} (see docs/pybullet.md)")
     for key, kind in (("fps", (int, float)), ("bodies", list), ("robot", dict), ("log", dict)):
@@ -392,8 +393,13 @@ def replay_episode(
     out["action"] = action
     out["cameras"] = [c.to_json() for c in cams]
     out["task"] = str(m.get("instruction") or m.get("task") or "")
-    out["source_id"] = str(mpath.parent.resolve())
+    out["source_id"] = episode_source_id(mpath)
     return out
+
+
+def episode_source_id(manifest_path: str | Path) -> str:
+    """What the writer records for a converted episode (its folder), so that ``--resume`` skips it."""
+    return str(Path(manifest_path).parent.resolve())
 
 
 def _replay_job(job: tuple[str, list[str] | None, tuple[int, int] | None]) -> dict[str, Any]:
@@ -411,15 +417,18 @@ def convert_demos(
     size: tuple[int, int] | None = None,
     progress: bool = True,
     masks: bool = True,
+    resume: bool = False,
 ) -> Path:
     """Convert every demo under ``inputs`` into one frame-pair dataset at ``out``.
 
     ``masks=False`` leaves out the gripper masks (for policies that take every image feature as an
-    input camera, such as LeRobot's ``diffusion``).
+    input camera, such as LeRobot's ``diffusion``). ``resume=True`` continues the partial an interrupted
+    run left, skipping the episodes it holds.
     """
     from tqdm import tqdm
 
     from converters.pybullet.cameras import CameraConfig
+    from gafdata.disk import estimate_bytes
     from gafdata.profile import DEFAULT_DT_FRAMES, CameraSpec
     from gafdata.writer import FramePairWriter, source_inputs
 
@@ -444,29 +453,25 @@ def convert_demos(
         rigs.append(json.dumps([c.to_json() for c in cams]) if cams else "default")
     same_rig = len(set(rigs)) == 1
     jobs = [(str(mp), cameras, size) for mp in manifests]
-    first = replay_episode(*jobs[0]) if workers <= 1 else None
+    ep0 = replay_episode(*jobs[0])  # its cameras and calibration shape the dataset
 
-    def results():
-        if workers <= 1:
-            yield first
-            for j in jobs[1:]:
+    def results(todo: list[tuple[str, list[str] | None, tuple[int, int] | None]]):
+        if workers <= 1 or len(todo) < 2:
+            for j in todo:
                 yield replay_episode(*j)
             return
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as ex:
-            pending = [ex.submit(_replay_job, j) for j in jobs[: workers + 1]]
+        with ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn")) as ex:
+            pending = [ex.submit(_replay_job, j) for j in todo[: workers + 1]]
             nxt = len(pending)
             while pending:
                 res = pending.pop(0).result()
-                if nxt < len(jobs):
-                    pending.append(ex.submit(_replay_job, jobs[nxt]))
+                if nxt < len(todo):
+                    pending.append(ex.submit(_replay_job, todo[nxt]))
                     nxt += 1
                 yield res
-
-    it = results()
-    ep0 = next(it)
     specs = [CameraSpec(c["name"], c["role"], int(c["width"]), int(c["height"])) for c in ep0["cameras"]]
     static_cal = None
     if same_rig:
@@ -485,8 +490,10 @@ def convert_demos(
         "episodes": len(manifests),
         "ee_link": str(metas[0]["robot"].get("ee_link", "panda_grasptarget")),
     }
+    pixels = (total or len(manifests)) * sum(c.width * c.height for c in specs)
     with FramePairWriter.create(
         out,
+        space_needed=estimate_bytes(pixels, "libsvtav1" if video else "png", mask_pixels=pixels if masks else 0),
         fps=int(fps),
         cameras=specs,
         source=source,
@@ -497,15 +504,18 @@ def convert_demos(
         ee_frame=source["ee_link"],
         static_calibration=static_cal,
         overwrite=overwrite,
+        resume=resume,
+        keep_partial=resume,
     ) as writer:
+        done = set(writer.completed_sources)
+        todo = [j for j in jobs[1:] if episode_source_id(j[0]) not in done]
+        episodes = itertools.chain([] if ep0["source_id"] in done else [ep0], results(todo))
         bar = tqdm(total=total, desc="convert", unit="frame", disable=not progress)
         try:
-            ep = ep0
-            k = 0
-            while ep is not None:
+            for ep in episodes:
                 if [c["name"] for c in ep["cameras"]] != [c.name for c in specs]:
                     raise ConversionError(
-                        f"{manifests[k]}: its cameras differ from the first episode's; "
+                        f"{ep['source_id']}: its cameras differ from the first episode's; "
                         "convert demos with one camera rig together"
                     )
                 names = [c.name for c in specs]
@@ -521,8 +531,6 @@ def convert_demos(
                     )
                     bar.update()
                 writer.save_episode(source_id=ep["source_id"])
-                k += 1
-                ep = next(it, None)
         finally:
             bar.close()
     return Path(out)

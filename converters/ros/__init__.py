@@ -31,7 +31,6 @@ def add_arguments(group: argparse._ArgumentGroup) -> None:
         "--fps", type=positive_int, default=None, help="output frames per second (overrides the mapping)"
     )
     group.add_argument("--task", default=None, help="task text of every episode (overrides the mapping)")
-    group.add_argument("--resume", action="store_true", help="continue an interrupted multi-input conversion")
     group.add_argument(
         "--vcodec",
         choices=["copy", "h264", "hevc", "libsvtav1", "av1"],

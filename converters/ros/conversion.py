@@ -46,7 +46,7 @@ from converters.ros.poses import T_BODY_FROM_OPTICAL as T_BODY_FROM_OPTICAL  # r
 from converters.ros.poses import PoseSeries, PoseSources
 from converters.ros.sources import open_recording
 from converters.ros.sync import effective_stamps, error_summary, hold, interpolate, overlap_hint, synchronise
-from converters.ros.tf import TFBuffer
+from converters.ros.tf import BadTransforms, TFBuffer
 from gafdata.calibration import normalise_distortion, resize_K
 from gafdata.errors import ConversionError, GafDataError, RecordingError, one_line
 from gafdata.geometry import matrix_to_pose
@@ -225,6 +225,7 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
         infos: dict[str, CameraInfo] = {}
         info_changes: dict[str, int] = {}
         tf = TFBuffer(tolerance_ns=int(mapping.tf_tolerance_s * 1e9))
+        bad_tf = BadTransforms()
         joint_t: dict[str, array] = {}
         joint_v: dict[str, array] = {}
         grip_t: list[int] = []
@@ -291,7 +292,9 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
                     static = topic.rstrip("/").endswith("tf_static")
                     for tr in parse_transforms(rec.decode(topic, raw), rec.topics[topic].msgtype):
                         if tr.parent and tr.child and tr.parent != tr.child:
-                            tf.add(tr.parent, tr.child, tr.stamp_ns or t_rx, tr.t, tr.q, static=static)
+                            stamp = tr.stamp_ns or t_rx
+                            if bad_tf.usable(topic, tr.parent, tr.child, stamp, tr.t, tr.q):
+                                tf.add(tr.parent, tr.child, stamp, tr.t, tr.q, static=static)
                 if topic == mapping.joints:
                     st, names, pos = parse_joint_state(rec.decode(topic, raw), rec.topics[topic].msgtype)
                     st = st or t_rx
@@ -326,6 +329,7 @@ def plan_input(path: str, mapping_file: str | None, overrides: dict[str, Any]) -
             expect = rec.topics[cam.topic].count
             if expect and n != expect:
                 warnings.append(f"{p}: topic {cam.topic}: read {n} messages, the file's summary lists {expect}")
+    warnings += bad_tf.verdict(str(p), tf, mapping.max_bad_frames)
     if tf.reparented:
         warnings.append(f"{p}: TF frames changed parent during the recording: {', '.join(tf.reparented[:3])}")
 
@@ -936,6 +940,7 @@ def convert(inputs: Sequence[str], args: argparse.Namespace) -> Path:
             }
     with FramePairWriter.create(
         args.out,
+        space_needed=_space_needed(inputs, plans, video, vcodec),
         fps=mapping.fps,
         cameras=cameras,
         source=source,
@@ -954,6 +959,20 @@ def convert(inputs: Sequence[str], args: argparse.Namespace) -> Path:
             raise ConversionError(f"{', '.join(inputs)}: no frame could be written (every frame set was dropped)")
     _print_summary(plans, summary)
     return Path(args.out)
+
+
+def _space_needed(inputs: Sequence[str], plans: Sequence[InputPlan], video: bool, vcodec: str) -> int:
+    """Bytes the dataset will take (:func:`gafdata.disk.estimate_bytes`): the frames of every camera at
+    their stored size; a camera whose recorded JPEG frames are copied takes its share of the recordings."""
+    from gafdata.disk import estimate_bytes, path_bytes
+
+    frames = sum(len(ep) for plan in plans for ep in plan.episodes)
+    cams = plans[0].cameras
+    copied = [c for c in cams if video and c.copy]
+    pixels = frames * sum(c.size[0] * c.size[1] for c in cams if c not in copied)
+    depth = frames * sum(c.size[0] * c.size[1] for c in cams if c.depth is not None)
+    copied_bytes = path_bytes(list(inputs)) * len(copied) // max(1, len(cams))
+    return estimate_bytes(pixels + depth, vcodec if video else "png", copied_bytes)
 
 
 def _print_summary(plans: Sequence[InputPlan], summary: dict[str, Any]) -> None:

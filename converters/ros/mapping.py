@@ -355,7 +355,7 @@ def load_mapping(path: str | Path) -> Mapping:
         raise ConversionError(f"{path}: mapping file not found (write one from `gafdata inspect RECORDING`)")
     try:
         d = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
+    except (yaml.YAMLError, UnicodeDecodeError) as e:  # random bytes are no text
         mark = getattr(e, "problem_mark", None)
         at = f" at line {mark.line + 1}" if mark else ""
         raise ConversionError(f"{path}: not valid YAML{at}; fix the syntax") from e

@@ -29,7 +29,7 @@ import numpy as np
 
 from converters.ros.mapping import CameraMap, Mapping
 from converters.ros.sync import interpolate_poses
-from converters.ros.tf import TFBuffer, TFError
+from converters.ros.tf import TFBuffer, TFError, transform_problem
 from gafdata.errors import ConversionError, RecordingError
 from gafdata.geometry import invert_transform, pose_to_matrix
 
@@ -74,6 +74,13 @@ class PoseSeries:
                 f"{path}: pose topic {topic} changes frame ({', '.join(sorted(parents))}); "
                 "map a topic whose poses share one frame"
             )
+        for s in samples:
+            why = transform_problem(s.t, s.q)
+            if why:
+                raise RecordingError(
+                    f"{path}: pose topic {topic}: the pose at stamp {s.stamp_ns / 1e9:.6f} s has {why}; "
+                    "fix the publisher or map another pose topic"
+                )
         order = np.argsort(stamps, kind="stable")
         T = pose_to_matrix(np.array([s.t for s in samples]), np.array([s.q for s in samples]))
         return cls(topic, samples[0].parent, samples[0].child, stamps[order], T[order])

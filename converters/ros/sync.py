@@ -122,10 +122,24 @@ def synchronise(
             reference, {c: np.zeros(0, np.int64) for c in cams}, {c: np.zeros(0, np.int64) for c in cams},
             np.zeros(0, np.int64), np.zeros(0), {"cameras do not overlap in time": 1},
         )  # fmt: skip
-    grid = lo + np.round(np.arange(int(np.floor((hi - lo) / period)) + 1) * period).astype(np.int64)
+    # One slot past ``hi``: under jitter or skew the span is a little shorter than the reference frames'
+    # spacing, and the last reference frame lies within the slop of that slot. It is kept when it is a new
+    # frame inside the signals' span (``end_ns``).
+    n_slots = int(np.floor((hi - lo) / period)) + 2
+    grid = lo + np.round(np.arange(n_slots) * period).astype(np.int64)
     ref = sorted_st[reference]
     ridx, rdist = _nearest(ref, grid)
+    last_ok = (
+        rdist[-1] <= slop
+        and (ridx.size < 2 or ridx[-1] != ridx[-2])
+        and (end_ns is None or ref[ridx[-1]] <= int(end_ns))
+    )
+    if not last_ok:
+        grid, ridx, rdist = grid[:-1], ridx[:-1], rdist[:-1]
     dropped: dict[str, int] = {}
+    outside = int(np.count_nonzero((ref < grid[0] - slop) | (ref > grid[-1] + slop)))
+    if outside:  # never candidates: before or after the time every camera and signal covers
+        dropped[f"{reference} frames outside the time every camera and signal covers"] = outside
     keep = rdist <= slop
     if (~keep).any():
         dropped[f"no {reference} frame within the slop"] = int((~keep).sum())

@@ -17,7 +17,7 @@ import numpy as np
 from gafdata.errors import ConversionError
 from gafdata.geometry import invert_transform, normalize_quat, pose_to_matrix, quat_slerp
 
-__all__ = ["ExtrapolationError", "TFBuffer", "TFError"]
+__all__ = ["BadTransforms", "ExtrapolationError", "TFBuffer", "TFError"]
 
 
 class TFError(ConversionError):
@@ -26,6 +26,66 @@ class TFError(ConversionError):
 
 class ExtrapolationError(TFError):
     """A lookup outside the time span a dynamic edge was recorded for."""
+
+
+def transform_problem(t_xyz, q_xyzw) -> str | None:
+    """Why a TF sample cannot be used (a zero-length or non-finite quaternion, a non-finite translation),
+    or ``None`` when it can."""
+    t = np.asarray(t_xyz, dtype=np.float64).reshape(-1)
+    q = np.asarray(q_xyzw, dtype=np.float64).reshape(-1)
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))):
+        return "a non-finite translation or quaternion"
+    if float(np.linalg.norm(q)) < 1e-12:
+        return "a zero-length quaternion (it cannot be normalised)"
+    return None
+
+
+@dataclass
+class _BadEdge:
+    count: int
+    topic: str
+    stamp_ns: int
+    why: str
+
+
+@dataclass
+class BadTransforms:
+    """TF samples left out of a :class:`TFBuffer` because :func:`transform_problem` found them unusable,
+    counted per edge; :meth:`verdict` skips them (a warning) or refuses the recording past
+    ``max_bad_frames`` of the edge's samples, naming the topic, the first bad stamp and the frames."""
+
+    edges: dict[tuple[str, str], _BadEdge] = field(default_factory=dict)
+
+    def usable(self, topic: str, parent: str, child: str, stamp_ns: int, t_xyz, q_xyzw) -> bool:
+        """Whether the sample can be added; an unusable one is counted (the first one of an edge kept)."""
+        why = transform_problem(t_xyz, q_xyzw)
+        if why is None:
+            return True
+        key = (parent.lstrip("/"), child.lstrip("/"))
+        bad = self.edges.get(key)
+        if bad is None:
+            self.edges[key] = _BadEdge(1, topic, int(stamp_ns), why)
+        else:
+            bad.count += 1
+        return False
+
+    def verdict(self, where: str, tf: TFBuffer, max_bad: float) -> list[str]:
+        """Warnings for the skipped samples; raises :class:`TFError` for an edge with too many."""
+        warnings = []
+        for (parent, child), bad in self.edges.items():
+            good = tf.samples(child) if tf.parent(child) == parent else 0
+            total = good + bad.count
+            what = (
+                f"{where}: topic {bad.topic}: TF {parent} -> {child} at stamp {bad.stamp_ns / 1e9:.6f} s has "
+                f"{bad.why}; {bad.count} of {total} samples of that transform are unusable"
+            )
+            if good == 0 or bad.count / total > max_bad:
+                raise TFError(
+                    f"{what}, more than max_bad_frames={max_bad:g}; fix the recording's TF publisher or raise "
+                    "max_bad_frames in the mapping"
+                )
+            warnings.append(f"{what}; skipped them")
+        return warnings
 
 
 @dataclass

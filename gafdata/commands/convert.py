@@ -48,6 +48,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="replace --out if it is a dataset gafdata wrote (never an input, a file or another folder)",
     )
     p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted conversion from its kept partial (.NAME.partial beside --out); never "
+        "contacts the Hub",
+    )
+    p.add_argument(
         "--force",
         action="store_true",
         help="discard a kept partial conversion (.NAME.partial beside --out) instead of refusing to start over",

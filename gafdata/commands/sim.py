@@ -24,8 +24,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import errno
+    import os
+
     from converters.pybullet import _size
-    from converters.pybullet.record import record_demos
     from gafdata.errors import GafDataError
 
     try:
@@ -34,7 +36,32 @@ def run(args: argparse.Namespace) -> int:
         raise GafDataError(f"--size {e}") from e
     if args.novel < 0:
         raise GafDataError(f"--novel {args.novel}: must be 0 or more")
-    index = record_demos(
+    try:
+        index = _record(args, w, h)
+    except OSError as e:
+        if e.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES):
+            raise
+        raise GafDataError(
+            f"--out {args.out}: writing the demos failed: {os.strerror(e.errno)}; {_fix(e.errno)}"
+        ) from e
+    ok = sum(1 for r in index if r["success"])
+    print(f"wrote {len(index)} episodes of {args.task} to {args.out} ({ok} successful)")
+    return 0
+
+
+def _fix(code: int) -> str:
+    """What to do about a failed write of the demos."""
+    import errno
+
+    if code in (errno.ENOSPC, errno.EDQUOT):
+        return "free some space or choose another --out, then rerun with --overwrite"
+    return "choose an --out on a writable disk"
+
+
+def _record(args: argparse.Namespace, w: int, h: int) -> list[dict]:
+    from converters.pybullet.record import record_demos
+
+    return record_demos(
         args.task,
         args.episodes,
         args.out,
@@ -46,6 +73,3 @@ def run(args: argparse.Namespace) -> int:
         n_novel=args.novel,
         overwrite=args.overwrite,
     )
-    ok = sum(1 for r in index if r["success"])
-    print(f"wrote {len(index)} episodes of {args.task} to {args.out} ({ok} successful)")
-    return 0

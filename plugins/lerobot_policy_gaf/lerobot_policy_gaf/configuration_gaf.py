@@ -87,6 +87,13 @@ class GafConfig(PreTrainedConfig):
             t + dt, the calibration and the gripper mesh, and teach the motion head the gripper's motion.
         loss_gripper_flow, loss_gripper_depth, loss_gripper_future: their weights (flow and depth are L1
             in m, future an MSE over the gripper's pixels at t + dt).
+        gripper_token: the world model's gripper token (``gafmodel.gripper_motion``, not in the paper):
+            ``off`` (every motion from the dense head, the paper), ``images`` or ``images+state`` (one
+            rigid motion of the gripper over dt, from the decoder tokens and, with ``+state``, the
+            current end-effector pose and opening of ``observation.state``).
+        loss_gripper_token, loss_gripper_mask: weights of the token's terms (motion error at the EE
+            origin in m + rotation error in rad + opening error; BCE of the gripper weight), with
+            ``motion_supervision``.
         loss_pyramid: box sizes (px) at which the world-model MSE is summed (``[1]``: the paper's plain
             MSE; ``[1, 2, 4, 8]`` widens the basin of the geometry from scratch, see ``gafmodel.losses``).
         render_backend: renderer backend for GAF (``auto``: gsplat on CUDA, torch otherwise).
@@ -131,6 +138,9 @@ class GafConfig(PreTrainedConfig):
     loss_gripper_flow: float = 1.0
     loss_gripper_depth: float = 0.1
     loss_gripper_future: float = 1.0
+    gripper_token: str = "off"
+    loss_gripper_token: float = 1.0
+    loss_gripper_mask: float = 0.1
     render_backend: str = "auto"
     render_background: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0])
     optimizer_lr: float | None = None
@@ -181,6 +191,10 @@ class GafConfig(PreTrainedConfig):
             raise ValueError(f"policy.refiner_x0_source must be 'points' or 'eps', got {self.refiner_x0_source!r}")
         if self.guidance_gaf_time not in ("now", "future"):
             raise ValueError(f"policy.guidance_gaf_time must be 'now' or 'future', got {self.guidance_gaf_time!r}")
+        if self.gripper_token not in ("off", "images", "images+state"):
+            raise ValueError(
+                f"policy.gripper_token must be 'off', 'images' or 'images+state', got {self.gripper_token!r}"
+            )
         bad = {k: v for k, v in self.gripper_loss_weights().items() if not v >= 0}
         if bad:
             raise ValueError(f"policy gripper loss weights must be >= 0, got {bad}")
@@ -194,6 +208,8 @@ class GafConfig(PreTrainedConfig):
             "gripper_flow_weight": self.loss_gripper_flow if on else 0.0,
             "gripper_depth_weight": self.loss_gripper_depth if on else 0.0,
             "gripper_future_weight": self.loss_gripper_future if on else 0.0,
+            "gripper_token_weight": self.loss_gripper_token if on else 0.0,
+            "gripper_mask_weight": self.loss_gripper_mask if on else 0.0,
         }
 
     # -- LeRobot hooks -------------------------------------------------------------------------------

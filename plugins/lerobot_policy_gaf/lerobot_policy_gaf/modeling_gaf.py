@@ -36,7 +36,7 @@ from gafmodel.refiner.diffusion import (
     absolute_from_relative,
     relative_from_absolute,
 )
-from gafmodel.world_model import GaussianActionField, split_pair
+from gafmodel.world_model import GaussianActionField, ee_in_cam0, gripper_input_mask, split_pair
 
 from .configuration_gaf import CALIBRATION_KEY, IMAGE_PREFIX, STATE_KEY, GafConfig
 
@@ -122,7 +122,7 @@ class GafPolicy(PreTrainedPolicy):
         size = config.model_size
         self.gaf: GaussianActionField | None = None
         if config.use_world_model:
-            self.gaf = GaussianActionField(GafModelConfig.preset(size))
+            self.gaf = GaussianActionField(GafModelConfig.preset(size, gripper_token=config.gripper_token))
         self.refiner: ActionRefiner | None = None
         if config.stage == "refiner":
             if config.action_norm == "dataset" and config.action_low is None and dataset_meta is not None:
@@ -214,6 +214,11 @@ class GafPolicy(PreTrainedPolicy):
                 f"policy.model_size {self.config.model_size!r}; "
                 f"pass --policy.model_size={cfg.get('model_size')}"
             )
+        token = cfg.get("gripper_token", "off")
+        if token != self.config.gripper_token:  # the refiner's GAF is the world model's: adopt its token
+            log.info("GAF world model %s has gripper_token=%s: using it", ckpt, token)
+            self.config.gripper_token = token
+            self.gaf = GaussianActionField(GafModelConfig.preset(self.config.model_size, gripper_token=token))
         state = load_file(str(ckpt / "model.safetensors"))
         sub = {k[len("gaf.") :]: v for k, v in state.items() if k.startswith("gaf.")}
         if not sub:
@@ -313,7 +318,7 @@ class GafPolicy(PreTrainedPolicy):
         )
         if cfg.scene_priors and self.training and not self.gaf.has_scene_priors:
             self.gaf.set_scene_priors(pair.T_cam_from_world_inputs[0], cfg.prior_plane_height)
-        g = self.gaf(pair.inputs, pair.K_inputs)
+        g = self.gaf.predict(pair)
         background = torch.tensor(cfg.render_background, dtype=pair.targets.dtype, device=pair.targets.device)
         rendered, _ = render_targets(g, pair, background=background, backend=cfg.render_backend)
         pad = batch.get(IMAGE_PREFIX + cfg.world_model_cameras[0] + "_is_pad")
@@ -337,7 +342,7 @@ class GafPolicy(PreTrainedPolicy):
             gripper.mask &= future_ok[:, None]
             if gripper.future_masks is not None:
                 gripper.future_masks &= future_ok[:, None, None, None]
-        out = self._loss_fn(rendered, pair.targets, g.means, g.delta_means, gripper)
+        out = self._loss_fn(rendered, pair.targets, g.means, g.delta_means, gripper, gaussians=g)
         info = {k: float(v) for k, v in out.items() if k != "loss"}
         info["future_valid_fraction"] = float(future_ok.float().mean())
         return out["loss"], info
@@ -393,7 +398,13 @@ class GafPolicy(PreTrainedPolicy):
         """GAF on the world-model cameras: Gaussians, their K, T_cam_from_world and images."""
         assert self.gaf is not None
         images, K, T = self._camera_tensors(batch, list(self.config.world_model_cameras))
-        return self.gaf(images, K), K, T, images
+        if not self.gaf.needs_state:
+            return self.gaf(images, K), K, T, images
+        state = batch[STATE_KEY]
+        state = state[:, 0] if state.dim() == 3 else state
+        T_cam0_from_ee, opening = ee_in_cam0(T[:, 0], state)
+        mask = gripper_input_mask(K, T, state, images.shape[-2], images.shape[-1], self.config.guidance_mesh)
+        return self.gaf(images, K, T_cam0_from_ee, opening, mask), K, T, images
 
     def _gaf_renders(self, batch: dict[str, Tensor], inp: RefinerInputs, gauss: Any = None) -> Tensor:
         """The guidance's GAF channel, ``(B, C, 3, H, W)``: GAF's scene rendered into each guidance camera,

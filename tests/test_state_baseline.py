@@ -1,0 +1,40 @@
+"""scripts/state_baseline.py: the proprioception-only nearest-neighbour reference on a state-only dataset."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+import state_baseline
+
+
+def _dataset(root: Path, episodes: int = 6, frames: int = 20) -> None:
+    """Every episode moves along +x at 1 cm per frame from its own start: the motion is a function of
+    nothing, so the nearest training pairs predict it exactly."""
+    rows = []
+    for e in range(episodes):
+        for f in range(frames):
+            state = [0.3 + 0.01 * f + 0.001 * e, 0.0, 0.4, 0.0, 0.0, 0.0, 1.0, 1.0]
+            rows.append({"observation.state": state, "episode_index": e, "frame_index": f})
+    (root / "data" / "chunk-000").mkdir(parents=True)
+    pq.write_table(pa.Table.from_pylist(rows), root / "data" / "chunk-000" / "file-000.parquet")
+
+
+def test_state_knn_predicts_a_motion_that_depends_on_the_state(tmp_path: Path) -> None:
+    _dataset(tmp_path)
+    out = state_baseline.main(["--dataset", str(tmp_path), "--val-episodes", "2", "--dt", "4", "--k", "3",
+                               "--bootstrap", "50"])  # fmt: skip
+    assert out["val_pairs"] == 2 * 16 and out["hold_still_mm"] == pytest.approx(40.0, abs=1e-3)
+    assert out["state_knn_mm"] < 1.0 and out["ratio"] < 0.03
+
+
+def test_state_baseline_refuses_a_folder_without_data(tmp_path: Path) -> None:
+    with pytest.raises(SystemExit, match="no data"):
+        state_baseline.main(["--dataset", str(tmp_path)])
+    assert np.isfinite(state_baseline.bootstrap_ratio(np.ones(4), np.ones(4), np.array([0, 0, 1, 1]), 10)).all()
