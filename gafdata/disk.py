@@ -17,7 +17,9 @@ from pathlib import Path
 from gafdata.errors import GafDataError
 
 #: Bytes stored per RGB pixel, rough upper figures for camera images: lossless PNG (LeRobot's image
-#: storage), and the video codecs at gaf's settings.
+#: storage), and the video codecs at gaf's settings. Simulated images compress far better: a
+#: 24-episode PyBullet dataset (823 frames x 7 cameras at 128x128, PNG, with masks) took 23 MB, 0.24
+#: bytes per pixel, so the estimate is an upper bound there.
 BYTES_PER_PIXEL = {"png": 2.0, "h264": 0.15, "hevc": 0.15, "libsvtav1": 0.15, "av1": 0.15}
 #: Bytes per pixel of a gripper mask stored as PNG.
 MASK_BYTES_PER_PIXEL = 0.1

@@ -15,9 +15,10 @@ The endpoint and the token are the Hub's: ``HF_ENDPOINT``, ``HF_TOKEN`` or the l
 
 Timeouts: every request gaf makes through ``huggingface_hub`` fails when the server sends or accepts
 nothing for ``GAF_HUB_TIMEOUT`` seconds (default :data:`DEFAULT_HUB_TIMEOUT_S`; connecting is bounded by
-:data:`CONNECT_TIMEOUT_S`). A request that stalls is not retried; refused or dropped connections are
-retried by ``huggingface_hub`` (5 times, 1 to 8 s apart). Ctrl-C (or SIGTERM) stops a push or pull at
-once: no further request is sent, so nothing is committed.
+:data:`CONNECT_TIMEOUT_S`), whatever limit ``huggingface_hub`` passes for the request (none for its
+API calls, ``HF_HUB_DOWNLOAD_TIMEOUT`` for downloads). A request that stalls is not retried; refused or
+dropped connections are retried by ``huggingface_hub`` (5 times, 1 to 8 s apart). Ctrl-C (or SIGTERM)
+stops a push or pull at once: no further request is sent, so nothing is committed.
 """
 
 from __future__ import annotations
@@ -84,8 +85,23 @@ def _bounded_client_class() -> type:
     def _stopped(e: Exception, request: httpx.Request) -> httpx.TransportError:
         if _CANCELLED.is_set():
             return HubCancelled("interrupted", request=request)
-        return HubTimeout(f"{request.method} {request.url.path}: no answer within {hub_timeout_s():g} s "
-                          "(GAF_HUB_TIMEOUT)", request=request)  # fmt: skip
+        limits = request.extensions.get("timeout") or {}
+        kind = {httpx.ConnectTimeout: "connect", httpx.WriteTimeout: "write"}.get(type(e), "read")
+        seconds = limits.get(kind) or hub_timeout_s()
+        return HubTimeout(f"{request.method} {request.url.path} timed out: no answer within {seconds:g} s "
+                          f"(GAF_HUB_TIMEOUT={hub_timeout_s():g})", request=request)  # fmt: skip
+
+    def _bounded(request: httpx.Request) -> None:
+        """Cap the request's timeouts at gaf's: ``huggingface_hub`` passes ``timeout=None`` (no limit at all)
+        for its API calls (``repo_info``, which ``snapshot_download`` asks first), and longer limits of its own
+        for downloads (``HF_HUB_DOWNLOAD_TIMEOUT``), which would override the client's."""
+        bound = hub_timeout_s()
+        caps = {"connect": min(bound, CONNECT_TIMEOUT_S), "read": bound, "write": bound, "pool": bound}
+        asked = request.extensions.get("timeout") or {}
+        request.extensions = {
+            **request.extensions,
+            "timeout": {k: cap if asked.get(k) is None else min(float(asked[k]), cap) for k, cap in caps.items()},
+        }
 
     class _Stream(httpx.SyncByteStream):
         def __init__(self, inner: Any, request: httpx.Request) -> None:
@@ -107,6 +123,7 @@ def _bounded_client_class() -> type:
         def send(self, request: httpx.Request, **kwargs: Any) -> httpx.Response:
             if _CANCELLED.is_set():
                 raise HubCancelled("interrupted", request=request)
+            _bounded(request)
             try:
                 response = super().send(request, **kwargs)
             except httpx.TimeoutException as e:

@@ -243,14 +243,19 @@ def _data_table(root: Path) -> dict[str, list]:
     return {k: [v for t in tables for v in t[k]] for k in tables[0]}
 
 
+def _two_recordings(tmp: Path) -> tuple[Path, Path, Path]:
+    """A bag folder and an MCAP file of 8 frames each, and their mapping."""
+    scene = Scene(n_frames=8)
+    a = write_rosbag2(scene, tmp / "a")
+    b = write_mcap_ros2(Scene(n_frames=8, seed=3), tmp / "b.mcap")
+    return a, b, write_mapping(scene, tmp / "m.yaml")
+
+
 @pytest.mark.slow
 def test_resume_after_sigkill_never_touches_the_network(tmp_path):
     from gafdata.validate import validate_dataset
 
-    scene = Scene(n_frames=8)
-    a = write_rosbag2(scene, tmp_path / "a")
-    b = write_mcap_ros2(Scene(n_frames=8, seed=3), tmp_path / "b.mcap")
-    m = write_mapping(scene, tmp_path / "m.yaml")
+    a, b, m = _two_recordings(tmp_path)
     sentinel = _Sentinel()
     env = {k: v for k, v in os.environ.items() if k != "HF_HUB_OFFLINE"}
     env |= {"HF_ENDPOINT": sentinel.url, "HF_TOKEN": "hf_sentinelTokenThatMustNotLeave0", "OMP_NUM_THREADS": "1"}
@@ -278,6 +283,117 @@ def test_resume_after_sigkill_never_touches_the_network(tmp_path):
         assert (out / name).read_bytes() == (ref / name).read_bytes(), name
 
 
+def _assert_same_dataset(out: Path, ref: Path) -> None:
+    """``out`` is a valid dataset with the frames, episodes and metadata of ``ref``."""
+    import pyarrow.parquet as pq
+
+    from gafdata.reader import GafDataset
+    from gafdata.validate import validate_dataset
+
+    assert validate_dataset(out) == [], validate_dataset(out)
+    assert _data_table(out) == _data_table(ref)  # every row: images (PNG bytes), state, action, calibration
+    for name in ("meta/gaf.json", "meta/tasks.parquet"):
+        assert (out / name).read_bytes() == (ref / name).read_bytes(), name
+    info, ref_info = (json.loads((d / "meta" / "info.json").read_text()) for d in (out, ref))
+    assert info == ref_info
+    episodes = [
+        [pq.read_table(f).to_pylist() for f in sorted((d / "meta" / "episodes").rglob("*.parquet"))] for d in (out, ref)
+    ]
+    assert episodes[0] == episodes[1]
+    got, want = GafDataset(out), GafDataset(ref)
+    assert got.num_frames == want.num_frames and got.camera_names == want.camera_names
+    rows = np.arange(want.num_frames)  # decoded, as a training run reads them
+    for cam in want.camera_names:
+        np.testing.assert_array_equal(got.images(cam, rows), want.images(cam, rows), err_msg=cam)
+    for a, b in zip(got.camera_calibration(rows), want.camera_calibration(rows), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+#: What a killed run left in its partial folder: ``(episodes in meta/info.json, meta/episodes written)``.
+AFTER_FINALIZE = (2, True)
+
+
+def _resume_after_sigkill_equals_an_uninterrupted_run(tmp_path: Path, convert: list[str], kills: dict) -> None:
+    """An uninterrupted ``convert`` (into ``ref``) and, per kill point, a run SIGKILLed there and then a
+    ``--resume`` of it, all with the network disabled (``sigkill_runs``). ``kills`` maps a name to
+    ``(kill_at(...), (episodes, meta/episodes written))``, what the killed run must leave in its partial:
+    proof that the kill hit where it was meant to. Every resumed dataset must equal ``ref``."""
+    from sigkill_runs import run_plan
+
+    ref = tmp_path / "ref"
+    steps = [([*convert, "--out", ref], None)]
+    outs = {name: tmp_path / f"ds_{name}" for name in kills}
+    for name, (kill, _left) in kills.items():
+        steps += [([*convert, "--out", outs[name]], kill), ([*convert, "--out", outs[name], "--resume"], None)]
+    results, tried, err = run_plan(tmp_path, steps)
+    assert tried == [], f"the conversions tried to reach the network: {tried}"
+    assert results[0] == {"rc": 0, "partial": None}, err[-3000:]
+    for i, (name, (_kill, (episodes, meta_written))) in enumerate(kills.items()):
+        killed, resumed = results[1 + 2 * i], results[2 + 2 * i]
+        assert killed["rc"] == -signal.SIGKILL, (name, killed, err[-3000:])
+        left = {"episodes_meta": meta_written, "total_episodes": episodes, "completed": episodes}
+        assert killed["partial"] == left, (name, killed)
+        assert resumed == {"rc": 0, "partial": None}, (name, resumed, err[-3000:])
+    assert "Traceback" not in err, err[-3000:]
+    for out in outs.values():
+        _assert_same_dataset(out, ref)
+
+
+@pytest.fixture(scope="module")
+def two_demos(tmp_path_factory) -> tuple[Path, list[int]]:
+    """Two small PyBullet demos (32x32, no novel views) and their frame counts."""
+    demos = tmp_path_factory.mktemp("pb") / "demos"
+    argv = ["sim", "--task", "push_button", "--episodes", "2", "--out", str(demos), "--size", "32x32", "--novel", "0"]
+    assert main(argv) == 0
+    index = json.loads((demos / "demos.json").read_text())
+    return demos, [e["num_frames"] for e in index["episodes"]]
+
+
+@pytest.mark.slow
+def test_pybullet_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path, two_demos):
+    from sigkill_runs import kill_at
+
+    demos, (n0, _n1) = two_demos
+    convert = ["convert", str(demos), "--images", "--pybullet-cameras", "front_left,wrist", "--dt-frames", "4"]
+    kills = {
+        "after_first_episode": (kill_at("save_episode", 1, after=True), (1, False)),
+        "mid_second_episode": (kill_at("add_frame", n0 + 5), (1, False)),
+        "after_finalize": (kill_at("finalize", 1, after=True), AFTER_FINALIZE),
+    }
+    _resume_after_sigkill_equals_an_uninterrupted_run(tmp_path, convert, kills)
+
+
+@pytest.mark.slow
+def test_lerobot_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
+    from lerobot_source import build_joint_space_dataset, convert_argv, write_calibration_yaml
+    from sigkill_runs import kill_at
+
+    rec = build_joint_space_dataset(tmp_path / "src", lengths=(7, 6))
+    cams = write_calibration_yaml(tmp_path / "cams.yaml", rec)
+    convert = convert_argv(rec.root, tmp_path / "unused", cams)
+    del convert[convert.index("--out") : convert.index("--out") + 2]  # each run names its own
+    kills = {
+        "mid_first_episode": (kill_at("add_frame", 4), (0, False)),
+        "after_first_episode": (kill_at("save_episode", 1, after=True), (1, False)),
+        "after_finalize": (kill_at("finalize", 1, after=True), AFTER_FINALIZE),
+    }
+    _resume_after_sigkill_equals_an_uninterrupted_run(tmp_path, convert, kills)
+
+
+@pytest.mark.slow
+def test_ros_resume_after_sigkill_at_several_points_equals_an_uninterrupted_run(tmp_path):
+    from sigkill_runs import kill_at
+
+    a, b, m = _two_recordings(tmp_path)
+    kills = {
+        "mid_first_episode": (kill_at("add_frame", 3), (0, False)),
+        "mid_second_episode": (kill_at("add_frame", 11), (1, False)),
+        "after_finalize": (kill_at("finalize", 1, after=True), AFTER_FINALIZE),
+    }
+    convert = ["convert", str(a), str(b), "--mapping", str(m), "--images"]
+    _resume_after_sigkill_equals_an_uninterrupted_run(tmp_path, convert, kills)
+
+
 # ── 4. Hub timeouts and Ctrl-C ──────────────────────────────────────────
 @pytest.fixture()
 def hub(tmp_path):
@@ -298,6 +414,25 @@ def test_a_stalled_hub_call_times_out(stalled, tiny_png_dataset, hub, monkeypatc
     assert "nothing was committed" in str(e.value) and "\n" not in str(e.value)
     repo = hub.repos.get(("dataset", "tester/stalled"))
     assert repo is None or len(repo.commits) == 1  # at most the repo's initial commit
+
+
+@pytest.mark.parametrize("stalled", [r"^/api/datasets/tester/pulled/revision/", r"^/datasets/tester/pulled/resolve/"])
+def test_a_stalled_pull_times_out(stalled, tiny_png_dataset, hub, tmp_path, monkeypatch):
+    """The API call (``huggingface_hub`` sends it with ``timeout=None``) and the file downloads (their own,
+    longer limit, retried on timeouts) both end within ``GAF_HUB_TIMEOUT``, naming the endpoint."""
+    from gafdata.hub import HubError, pull_dataset, push_dataset
+
+    push_dataset(tiny_png_dataset, "tester/pulled", contact_sheet=False)
+    hub.stall("GET", stalled, seconds=30)
+    monkeypatch.setenv("GAF_HUB_TIMEOUT", "1")
+    out = tmp_path / "pulled"
+    t0 = time.monotonic()
+    with pytest.raises(HubError, match="GAF_HUB_TIMEOUT") as e:
+        pull_dataset("tester/pulled", out)
+    assert time.monotonic() - t0 < 10
+    msg = str(e.value)
+    assert "timed out" in msg and hub.url in msg and "\n" not in msg and "not found" not in msg, msg
+    assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".pulled")]
 
 
 def test_ctrl_c_stops_a_stalled_push_at_once(tiny_png_dataset, hub):

@@ -65,7 +65,8 @@ class RefinerConfig:
         translation_range (m), rotation_range (rad): the symmetric min/max bounds that map the relative
             action to [-1, 1].
         num_train_timesteps, num_inference_steps: DDIM schedule lengths (paper 50 and 3).
-        init_noise_level: fraction of the schedule at which sampling starts from the init action (0, 1].
+        init_noise_level: fraction of the schedule at which sampling starts from the init action (0, 1];
+            0.1 was measured best on training episodes (the policy's default too).
         loss_weights: weights of the ``D``, ``eps`` and ``g`` terms.
         mesh: gripper mesh for the guidance (``collision`` or ``visual``).
         x0_source: what each DDIM step takes as the clean sample: ``points`` (the paper: rigid fit of the
@@ -86,7 +87,7 @@ class RefinerConfig:
     rotation_range: float = 0.8
     num_train_timesteps: int = 50
     num_inference_steps: int = 3
-    init_noise_level: float = 0.5
+    init_noise_level: float = 0.1
     loss_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     mesh: str = "collision"
     x0_source: str = "points"

@@ -4,8 +4,9 @@ Nothing is stored: :class:`Sources` writes the good inputs at run time with the 
 tests use (ROS recordings of :mod:`ros_recordings`, ``gafdata sim`` demos, a LeRobot source of
 :mod:`lerobot_source`, the tiny gaf datasets of :mod:`gaf_testing`), and each :class:`Case` breaks a copy:
 truncations at 10/50/99 %, random bytes, empty files, mutated messages, metadata and tables, a JPEG bomb,
-an output that cannot be written or fills the disk, and Hub answers that fail or stall (against the local
-test Hub of :mod:`hub_server`). :data:`CASES` lists them; ``test_corpus.py`` runs each one.
+an output that cannot be written or fills the disk (finalising included), an ``--overwrite`` onto an input,
+a folder above one or a user's folder, and Hub answers that fail or stall (against the local test Hub of
+:mod:`hub_server`). :data:`CASES` lists them; ``test_corpus.py`` runs each one.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ class Run:
     """One broken invocation: ``argv`` of ``gafdata``; each of ``names`` must appear in its error line; ``inputs``
     must be left byte for byte; ``out`` must not become a valid dataset. ``context`` (given a
     MonkeyPatch) sets up what the case injects; ``subprocess`` runs it in a child whose peak memory must
-    stay under ``max_rss_gib``; ``max_seconds`` bounds its time."""
+    stay under ``max_rss_gib``; ``max_seconds`` bounds its time; none of ``absent`` may exist after it."""
 
     argv: list[str]
     names: tuple[str, ...]
@@ -45,6 +46,7 @@ class Run:
     subprocess: bool = False
     max_rss_gib: float | None = None
     max_seconds: float | None = None
+    absent: list[Path] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -347,6 +349,61 @@ def _out_in_a_file(src: Sources, tmp: Path) -> Run:
     return Run(["convert", str(rec), "--mapping", str(m), "--out", str(out)], (str(blocker),), [rec, m, blocker], out)
 
 
+def _thesis(folder: Path) -> Path:
+    """A user's folder that is no gaf dataset: it holds their ``thesis.txt``."""
+    folder.mkdir(parents=True)
+    (folder / "thesis.txt").write_text("three years")
+    return folder
+
+
+def _overwrite_case(onto: str) -> Callable[[Sources, Path], Run]:
+    """``convert --overwrite`` onto what it must never replace: the recording itself (``input``), the folder
+    holding it (``parent``), or a user's folder that is not a gaf dataset (``folder``)."""
+
+    def make(src: Sources, tmp: Path) -> Run:
+        work = tmp / "work"
+        if onto == "folder":
+            rec, m, out = src.recording("db3"), src.mapping(), _thesis(work)
+        else:
+            rec, m = _copy(src.recording("db3"), work / "rec"), _copy(src.mapping(), work / "m.yaml")
+            out = rec if onto == "input" else work
+        why = {"input": "is the input", "parent": "holds the input", "folder": "not a gaf dataset"}[onto]
+        argv = ["convert", str(rec), "--mapping", str(m), "--out", str(out), "--overwrite"]
+        return Run(argv, (str(out), why), [rec, m, work], out)
+
+    return make
+
+
+def _pull_overwrite_folder(src: Sources, tmp: Path) -> Run:
+    """``pull --overwrite`` onto a user's folder: refused before any request (the local test Hub answers
+    one that a regression would send)."""
+    work = _thesis(tmp / "work")
+    argv = ["pull", "tester/any", "--out", str(work), "--overwrite"]
+    return Run(argv, (str(work), "not a gaf dataset"), [work], work, context=lambda mp: _hub(mp, tmp / "cache"))
+
+
+def _finalize_enospc(src: Sources, tmp: Path) -> Run:
+    """ENOSPC while the writer finalises (LeRobot flushing its files, after the last episode is saved)."""
+    rec, m = src.recording("mcap"), src.mapping()
+    out = tmp / "ds"
+
+    def context(mp: pytest.MonkeyPatch) -> contextlib.AbstractContextManager:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        real = LeRobotDataset.finalize
+
+        def finalize(self: Any) -> None:
+            real(self)  # its writers are closed; the flush is what the full disk fails
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        mp.setattr(LeRobotDataset, "finalize", finalize)
+        return contextlib.nullcontext()
+
+    argv = ["convert", str(rec), "--mapping", str(m), "--out", str(out), "--images"]
+    names = (str(out), "finalising", "No space left on device")
+    return Run(argv, names, [rec, m], out, context=context, absent=[out, tmp / ".ds.partial"])
+
+
 def _view_bad_name(src: Sources, tmp: Path) -> Run:
     ds = src.dataset()
     return Run(["view", str(ds), "--out", str(tmp / "sheet.xyz")], (str(tmp / "sheet.xyz"), ".png"), [ds], None)
@@ -458,6 +515,41 @@ def _hub_case(
     return make
 
 
+def _hub_failures() -> list[Case]:
+    """Hub answers that fail or stall, for a ``pull`` and for a ``convert`` of a repo id: each row is the
+    case's id, the command, the repo (``tester/NAME``), what the error line names besides the repo, and
+    what the test Hub does (``None``: the repo does not exist)."""
+
+    def api_500(hub: Any) -> None:
+        hub.answer("GET", r"^/api/datasets/tester/broken", 500)
+
+    def file_500(hub: Any) -> None:
+        hub.answer("HEAD", r"tester/broken/resolve/", 500)
+
+    def api_stall(hub: Any) -> None:  # huggingface_hub sends this GET without any timeout of its own
+        hub.stall("GET", r"^/api/datasets/tester/slow", 30)
+
+    def file_stall(hub: Any) -> None:
+        hub.stall("HEAD", r"tester/slow/resolve/", 30)
+
+    rows: list[tuple[str, str, str, tuple[str, ...], Callable[[Any], None] | None]] = [
+        ("pull-missing-repo", "pull", "nothing", ("not found",), None),
+        ("pull-http-500", "pull", "broken", ("HTTP 500",), api_500),
+        ("pull-stalled", "pull", "slow", ("timed out", "GAF_HUB_TIMEOUT"), api_stall),
+        ("convert-missing-repo", "convert", "nothing", ("not found", "--source-revision", "local"), None),
+        ("convert-http-500", "convert", "broken", ("HTTP 500", "--source-revision"), file_500),
+        ("convert-stalled", "convert", "slow", ("timed out", "GAF_HUB_TIMEOUT"), file_stall),
+    ]
+
+    def argv(command: str, repo: str) -> Callable[[Path], list[str]]:
+        return lambda t: [command, repo, "--out", str(t / "out")]
+
+    return [
+        Case(f"hub/{case_id}", "hub", _hub_case(argv(command, f"tester/{name}"), (f"tester/{name}", *names), setup))
+        for case_id, command, name, names, setup in rows
+    ]
+
+
 def _closed_port() -> str:
     """An endpoint nobody listens on: every connection is refused."""
     s = socket.socket()
@@ -545,6 +637,11 @@ def _cases() -> list[Case]:
         Case("output/too-little-free-space", "unwritable or full output", _little_free_space),
         Case("output/out-inside-a-file", "unwritable or full output", _out_in_a_file),
         Case("output/view-unknown-extension", "unwritable or full output", _view_bad_name),
+        Case("output/enospc-finalize", "unwritable or full output", _finalize_enospc),
+        Case("overwrite/out-is-the-recording", "refused --overwrite", _overwrite_case("input")),
+        Case("overwrite/out-holds-the-recording", "refused --overwrite", _overwrite_case("parent")),
+        Case("overwrite/convert-onto-a-user-folder", "refused --overwrite", _overwrite_case("folder")),
+        Case("overwrite/pull-onto-a-user-folder", "refused --overwrite", _pull_overwrite_folder),
     ]
     for cut in CUTS:
         cases.append(
@@ -610,46 +707,7 @@ def _cases() -> list[Case]:
         Case("dataset/partial-info", "partial conversion", _partial_case("info")),
         Case("dataset/partial-validate", "partial conversion", _partial_case("validate")),
         *_validate_corruptions(),
-        Case(
-            "hub/pull-missing-repo",
-            "hub",
-            _hub_case(lambda t: ["pull", "tester/nothing", "--out", str(t / "out")], ("tester/nothing", "not found")),
-        ),
-        Case(
-            "hub/pull-http-500",
-            "hub",
-            _hub_case(
-                lambda t: ["pull", "tester/broken", "--out", str(t / "out")],
-                ("tester/broken", "HTTP 500"),
-                lambda hub: hub.answer("GET", r"^/api/datasets/tester/broken", 500),
-            ),
-        ),
-        Case(
-            "hub/convert-missing-repo",
-            "hub",
-            _hub_case(
-                lambda t: ["convert", "tester/nothing", "--out", str(t / "out")],
-                ("tester/nothing", "not found", "--source-revision", "local"),
-            ),
-        ),
-        Case(
-            "hub/convert-http-500",
-            "hub",
-            _hub_case(
-                lambda t: ["convert", "tester/broken", "--out", str(t / "out")],
-                ("tester/broken", "HTTP 500", "--source-revision"),
-                lambda hub: hub.answer("HEAD", r"tester/broken/resolve/", 500),
-            ),
-        ),
-        Case(
-            "hub/convert-stalled",
-            "hub",
-            _hub_case(
-                lambda t: ["convert", "tester/slow", "--out", str(t / "out")],
-                ("tester/slow", "GAF_HUB_TIMEOUT"),
-                lambda hub: hub.stall("HEAD", r"tester/slow/resolve/", 30),
-            ),
-        ),
+        *_hub_failures(),
         Case("hub/convert-connection-refused", "hub", _no_network(offline=False)),
         Case("hub/convert-offline", "hub", _no_network(offline=True)),
     ]

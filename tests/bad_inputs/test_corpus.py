@@ -88,6 +88,8 @@ def test_bad_input(case: Case, sources: Sources, tmp_path: Path, monkeypatch, ca
         assert elapsed < run.max_seconds, f"took {elapsed:.1f} s"
     for path, tree in before.items():
         assert path.exists() and _tree(path) == tree, f"{path} was changed"
+    for path in run.absent:
+        assert not path.exists(), f"{path} was left behind"
     if run.out is not None and run.out.exists() and command != "validate":
         from gafdata.errors import GafDataError
         from gafdata.validate import validate_dataset

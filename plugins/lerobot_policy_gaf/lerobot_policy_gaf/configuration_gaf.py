@@ -56,7 +56,9 @@ class GafConfig(PreTrainedConfig):
         target_cameras: GAF's supervision views at t and t + dt; None = every other camera in the batch.
         calibration_names: element names of ``observation.calibration`` (filled from the dataset).
         num_train_timesteps, num_inference_steps: DDIM schedule (paper 50 / 3).
-        init_noise_level: fraction of the schedule at which sampling starts from the init action.
+        init_noise_level: fraction of the schedule at which sampling starts from the init action. 0.1,
+            chosen on training episodes (``scripts/eval_chunks.py --episodes 16,17,18,19``): a 36.3 mm mean
+            chunk error against 43.8 mm at 0.2 (and 0.2 against 0.5 before); see ``docs/benchmarks.md``.
         action_norm: how the refiner maps relative actions to [-1, 1]: ``dataset`` (per dimension, from
             the 1-99 % quantiles of the training dataset's own chunks, widened by 20 %, computed once when
             the refiner stage starts and stored in ``action_low``/``action_high``; like LeRobot's stats,
@@ -117,7 +119,7 @@ class GafConfig(PreTrainedConfig):
     calibration_names: list[str] = field(default_factory=list)
     num_train_timesteps: int = 50
     num_inference_steps: int = 3
-    init_noise_level: float = 0.5
+    init_noise_level: float = 0.1
     refiner_ema_decay: float = 0.995
     action_norm: str = "dataset"
     action_low: list[float] | None = None

@@ -1,0 +1,175 @@
+#!/usr/bin/env python
+"""Fit a world model's gripper token on its own frozen decoder tokens (a second, cheap training stage).
+
+    .venv/bin/python scripts/fit_gripper_token.py --checkpoint WM/model.pt --dataset DS --val-episodes 4 \\
+        [--steps 3000] [--batch-size 32] --out WM/model_token.pt
+
+Trained jointly with the renders at batch 1, the token sees one noisy pair per step and its gradient is
+clipped together with the whole network's. Here the backbone runs once per training pair (its last
+decoder tokens are cached), and only :class:`gafmodel.gripper_motion.GripperMotionHead` is trained, at
+``--batch-size`` pairs per step, on the token loss of :func:`gafmodel.motion_supervision.gripper_token_losses`
+(motion at the end-effector origin, rotation, opening change) from the recorded states. Everything else
+in the checkpoint is unchanged. Prints the token's end-effector error at t + dt on the training and the
+held-out pairs (the last ``--val-episodes`` episodes, never trained on) against holding still.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from eval_world_model import split_by_episode
+
+from gafmodel.config import GafModelConfig
+from gafmodel.evaluation import as_float
+from gafmodel.geometry import invert_transform
+from gafmodel.motion_supervision import GripperTargets, ee_from_state, gripper_token_losses
+from gafmodel.world_model import GaussianActionField, ee_in_cam0, split_pair
+
+
+def token_inputs(
+    model: GaussianActionField, pairs: Any, indices: list[int], names: list[str]
+) -> dict[str, torch.Tensor]:
+    """Cached inputs and targets of the token for ``indices``: last decoder tokens ``(P, V, T, D)``,
+    ``T_cam0_from_ee (P, 4, 4)``, opening ``(P,)``, true motion in cam0 ``(P, 4, 4)``, opening change."""
+    out: dict[str, list[torch.Tensor]] = {k: [] for k in ("tokens", "T_c0_ee", "opening", "T_motion", "change")}
+    model.eval()
+    with torch.no_grad():
+        for i in indices:
+            b = split_pair(as_float(pairs[i]), names, target_cameras=names)  # only the inputs are used
+            assert b.state is not None
+            hooks = model.backbone(b.inputs, b.K_inputs)
+            T_c0_ee, opening = ee_in_cam0(b.T_cam_from_world_inputs[:, 0], b.state[:, 0])
+            T_w_ee, open_both = ee_from_state(b.state)
+            T_c0_w = b.T_cam_from_world_inputs[:, 0]
+            motion = T_c0_w @ T_w_ee[:, 1] @ invert_transform(T_w_ee[:, 0]) @ invert_transform(T_c0_w)
+            for k, v in (("tokens", hooks[-1]), ("T_c0_ee", T_c0_ee), ("opening", opening), ("T_motion", motion),
+                         ("change", open_both[:, 1] - open_both[:, 0])):  # fmt: skip
+                out[k].append(v)
+    return {k: torch.cat(v) for k, v in out.items()}
+
+
+def token_loss(model: GaussianActionField, data: dict[str, torch.Tensor], idx: torch.Tensor, grid: tuple[int, int]):
+    """The token's loss terms and its end-effector error (m) on the cached pairs ``idx``."""
+    from gafmodel.gripper_motion import rigid_motion
+
+    head = model.gripper_head
+    assert head is not None
+    T_c0_ee = data["T_c0_ee"][idx]
+    translation, rotvec, change = head(data["tokens"][idx], grid, T_c0_ee, data["opening"][idx])
+    origin = T_c0_ee[:, :3, 3]
+    motion = rigid_motion(translation, rotvec, origin)
+    n = len(idx)
+    targets = GripperTargets(
+        mask=torch.ones(n, 1, dtype=torch.bool), points=torch.zeros(n, 1, 3), T_motion=data["T_motion"][idx],
+        part=torch.zeros(n, 1, dtype=torch.long), finger_shift=torch.zeros(n, 1, 3), ee_origin=origin,
+        opening_change=data["change"][idx],
+    )  # fmt: skip
+    terms = gripper_token_losses(motion, change, torch.ones(n, 1), targets)
+    moved = (motion[:, :3, :3] @ origin[..., None])[..., 0] + motion[:, :3, 3]
+    true = (data["T_motion"][idx][:, :3, :3] @ origin[..., None])[..., 0] + data["T_motion"][idx][:, :3, 3]
+    return terms["gripper_token"], (moved - true).norm(dim=-1), (true - origin).norm(dim=-1)
+
+
+def into_policy(model: GaussianActionField, src: Path, dst: Path) -> Path:
+    """Save the GAF policy checkpoint ``src`` with ``model`` as its world model to ``dst``
+    (its processors are copied); the GAF architectures must match."""
+    import shutil
+
+    from lerobot_policy_gaf import GafPolicy
+
+    policy = GafPolicy.from_pretrained(src)
+    if policy.gaf is None:
+        raise SystemExit(f"--into-policy {src}: the policy has no world model (use_world_model=false)")
+    try:
+        policy.gaf.load_state_dict(model.state_dict(), strict=True)
+    except RuntimeError as e:
+        raise SystemExit(f"--into-policy {src}: its world model does not match the checkpoint's: {e}") from None
+    policy.save_pretrained(dst)
+    for f in src.iterdir():  # the pre/post processors and anything else besides the weights and config
+        if not (dst / f.name).exists():
+            shutil.copytree(f, dst / f.name) if f.is_dir() else shutil.copy2(f, dst / f.name)
+    return dst
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--checkpoint", required=True, help="model.pt of scripts/eval_world_model.py")
+    ap.add_argument("--dataset", required=True)
+    ap.add_argument("--val-episodes", type=int, default=4)
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--batch-size", type=int, default=32)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", required=True, help="where to write the checkpoint with the fitted token")
+    ap.add_argument(
+        "--into-policy", nargs=2, metavar=("SRC", "DST"), default=None,
+        help="also copy the fitted GAF into the GAF policy checkpoint SRC (world-model or refiner stage, "
+        "trained on this world model) and save it as DST",
+    )  # fmt: skip
+    args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    from gafdata.pairs import FramePairs
+
+    ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=True)
+    model = GaussianActionField(GafModelConfig.from_dict(ckpt["config"]))
+    model.load_state_dict(ckpt["state_dict"])
+    if model.gripper_head is None or not model.needs_state:
+        raise SystemExit(f"{args.checkpoint}: the model has no gripper_token='images+state' to fit")
+    pairs = FramePairs(args.dataset)
+    names = list(pairs.cameras)
+    train_idx, val_idx = split_by_episode(pairs, args.val_episodes)
+    t0 = time.perf_counter()
+    train, val = token_inputs(model, pairs, train_idx, names), token_inputs(model, pairs, val_idx, names)
+    H, W = pairs[0]["images"].shape[-2:]
+    p = model.config.patch_size
+    grid = (H // p, W // p)
+    print(f"cached the decoder tokens of {len(train_idx)} training and {len(val_idx)} held-out pairs "
+          f"in {time.perf_counter() - t0:.0f} s")  # fmt: skip
+
+    def report(tag: str) -> dict[str, float]:
+        model.eval()
+        out = {}
+        with torch.no_grad():
+            for name, d in (("train", train), ("held_out", val)):
+                _, err, hold = token_loss(model, d, torch.arange(len(d["opening"])), grid)
+                out[f"{name}_mm"], out[f"{name}_hold_mm"] = float(err.mean() * 1e3), float(hold.mean() * 1e3)
+        print(f"{tag}: token error at t+dt, training {out['train_mm']:.1f} mm (hold still {out['train_hold_mm']:.1f}), "
+              f"held out {out['held_out_mm']:.1f} mm (hold still {out['held_out_hold_mm']:.1f}, "
+              f"ratio {out['held_out_mm'] / out['held_out_hold_mm']:.3f})")  # fmt: skip
+        return out
+
+    before = report("before")
+    head = model.gripper_head
+    opt = torch.optim.AdamW(head.parameters(), lr=args.lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.steps)
+    gen = torch.Generator().manual_seed(args.seed)
+    n = len(train["opening"])
+    for step in range(1, args.steps + 1):
+        head.train()
+        idx = torch.randint(0, n, (min(args.batch_size, n),), generator=gen)
+        loss, _, _ = token_loss(model, train, idx, grid)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        if step % max(1, args.steps // 5) == 0:
+            report(f"step {step}")
+    after = report("after")
+    torch.save({"config": model.config.to_dict(), "state_dict": model.state_dict()}, args.out)
+    print(f"wrote {args.out} ({time.perf_counter() - t0:.0f} s)")
+    if args.into_policy:
+        print(f"wrote {into_policy(model, Path(args.into_policy[0]), Path(args.into_policy[1]))}")
+    return {"before": before, "after": after}
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,51 @@
+"""scripts/fit_gripper_token.py: the token is fitted on frozen decoder tokens and generalises to a held-out
+episode of a motion that is a function of the end-effector state."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from test_world_model import small_config
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+import fit_gripper_token
+
+from gafmodel.world_model import GaussianActionField
+
+
+def _dataset(out: Path, episodes: int = 4, length: int = 12, size: int = 32) -> Path:
+    """Two static cameras looking at the EE, which moves 2 cm per frame along x from its own start."""
+    from gafdata.geometry import intrinsics, make_transform
+    from gafdata.writer import CameraSpec, FramePairWriter
+
+    cams = [CameraSpec("front_left", "static", size, size), CameraSpec("front_right", "static", size, size)]
+    rng = np.random.default_rng(0)
+    with FramePairWriter.create(out, fps=10, cameras=cams, source={"kind": "test"}, masks=False) as w:
+        for ep in range(episodes):
+            for f in range(length):
+                images = {c.name: rng.integers(0, 255, (size, size, 3), dtype=np.uint8) for c in cams}
+                K = {c.name: intrinsics(40.0, 40.0, size / 2 - 0.5, size / 2 - 0.5) for c in cams}
+                T = {c.name: make_transform(np.eye(3), [0.1 * i - 0.3, 0.0, 1.0]) for i, c in enumerate(cams)}
+                state = np.array([0.3 + 0.02 * f + 0.005 * ep, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])
+                w.add_frame(task="t", images=images, K=K, T_cam_from_world=T, state=state, action=state.copy())
+            w.save_episode()
+    return out
+
+
+def test_fitting_the_token_beats_holding_still_on_a_held_out_episode(tmp_path: Path) -> None:
+    data = _dataset(tmp_path / "ds")
+    torch.manual_seed(0)
+    model = GaussianActionField(small_config(gripper_token="images+state"))
+    ckpt = tmp_path / "model.pt"
+    torch.save({"config": model.config.to_dict(), "state_dict": model.state_dict()}, ckpt)
+    out = fit_gripper_token.main(["--checkpoint", str(ckpt), "--dataset", str(data), "--val-episodes", "1",
+                                  "--steps", "300", "--batch-size", "16", "--out", str(tmp_path / "fit.pt")])  # fmt: skip
+    before, after = out["before"], out["after"]
+    assert before["held_out_mm"] > 0.9 * before["held_out_hold_mm"]  # an untrained token does not move
+    assert after["held_out_mm"] < 0.3 * after["held_out_hold_mm"]
+    fitted = torch.load(tmp_path / "fit.pt", weights_only=True)["state_dict"]
+    changed = [k for k in fitted if not torch.equal(fitted[k], model.state_dict()[k])]
+    assert changed and all(k.startswith("gripper_head.") for k in changed)
