@@ -41,8 +41,9 @@ def test_fitting_the_token_beats_holding_still_on_a_held_out_episode(tmp_path: P
     model = GaussianActionField(small_config(gripper_token="images+state"))
     ckpt = tmp_path / "model.pt"
     torch.save({"config": model.config.to_dict(), "state_dict": model.state_dict()}, ckpt)
-    out = fit_gripper_token.main(["--checkpoint", str(ckpt), "--dataset", str(data), "--val-episodes", "1",
-                                  "--steps", "300", "--batch-size", "16", "--out", str(tmp_path / "fit.pt")])  # fmt: skip
+    args = ["--checkpoint", str(ckpt), "--dataset", str(data), "--val-episodes", "1", "--steps", "300",
+            "--batch-size", "16", "--out", str(tmp_path / "fit.pt")]  # fmt: skip
+    out = fit_gripper_token.main(args)
     before, after = out["before"], out["after"]
     assert before["held_out_mm"] > 0.9 * before["held_out_hold_mm"]  # an untrained token does not move
     assert after["held_out_mm"] < 0.3 * after["held_out_hold_mm"]

@@ -448,13 +448,14 @@ def test_ctrl_c_stops_a_stalled_push_at_once(tiny_png_dataset, hub):
         time.sleep(0.3)
         t0 = time.monotonic()
         proc.send_signal(signal.SIGINT)
-        rc = proc.wait(timeout=10)
+        # communicate() drains stderr while waiting: a child blocked on a full pipe could not exit.
+        _, err = proc.communicate(timeout=10)
+        rc = proc.returncode
         assert time.monotonic() - t0 < 5
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    err = proc.stderr.read() if proc.stderr else ""
     assert rc == 130 and "Traceback" not in err, err
     assert err.strip().splitlines()[-1] == "gafdata push: interrupted; nothing was committed"
     assert len(hub.repos[("dataset", "tester/cc")].commits) == 1  # only the repo's initial commit
