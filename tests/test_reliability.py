@@ -439,7 +439,10 @@ def test_ctrl_c_stops_a_stalled_push_at_once(tiny_png_dataset, hub):
     hub.stall("PUT", r"^/_lfs/", seconds=60)
     cmd = [sys.executable, "-m", "gafdata.cli", "push", str(tiny_png_dataset), "--repo-id", "tester/cc",
            "--no-contact-sheet"]  # fmt: skip
-    proc = subprocess.Popen(cmd, env=dict(os.environ), cwd=REPO, stderr=subprocess.PIPE, text=True)
+    # As from a terminal: a runner started in the background of a non-interactive shell ignores SIGINT, and
+    # a child would inherit that (Python then installs no KeyboardInterrupt handler).
+    proc = subprocess.Popen(cmd, env=dict(os.environ), cwd=REPO, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     try:
         deadline = time.monotonic() + 60
         while not any(mth == "PUT" for mth, _p, _a in hub.requests):
