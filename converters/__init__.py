@@ -8,6 +8,9 @@ Every converter package exposes the same small interface, used by ``gafdata conv
   names must not collide with another converter's; shared ones (``--out``, ``--dt-frames``,
   ``--images``, ``--overwrite``, ``--workers``) are defined by ``gafdata.commands.convert``.
 - ``convert(inputs, args) -> Path``: write the dataset with :class:`gafdata.writer.FramePairWriter`.
+- optional ``shards(inputs, args, parts) -> list[gafdata.shards.Shard]``: how ``--engine ray`` splits the
+  inputs into units converted apart (default: one per input); ``parts`` is about how many tasks run at
+  once (PyBullet: one per episode folder; LeRobot: runs of episodes).
 
 Top-level imports stay light (argparse, pathlib): heavy libraries are imported inside ``convert``.
 """

@@ -11,7 +11,11 @@ flow term still predicted almost no motion: the motion of about 2 % of the pixel
   frame (``T_cam0_from_ee``: position, first two rotation columns) and the opening: the robot's own
   proprioception, which every LeRobot policy reads. ``"images"`` uses the images only (an ablation).
   Outputs: the end effector's translation (m) and rotation vector (rad, about its own origin) over dt,
-  in camera 1's frame, and the opening's change.
+  in camera 1's frame, and the opening at t + dt in [0, 1] (a sigmoid; the world model turns it into
+  the change from the current opening). The opening is predicted, not its change: a gripper command
+  changes in a few pairs per episode (push_button closes its gripper in 1 pair of 26), and a regression
+  on the change learnt "no change" there (-0.016 where the demos close by -1, so the init action never
+  closed the gripper); the future opening itself is nearly constant and learnt at once.
 - :func:`rigid_motion`: those outputs as ``T_motion (B, 4, 4)``, the motion of any point rigidly
   attached to the hand, ``x -> R (x - p) + p + d``, ``p`` the end-effector origin in cam0.
 - :func:`blend_gripper_motion`: each Gaussian's motion becomes ``(1 - w) delta_mu + w (M mu - mu)``,
@@ -37,8 +41,8 @@ from gafmodel.geometry import make_transform, rotvec_to_matrix
 #: over dt = 8 frames is about 0.1 m and 0.05 rad.
 TRANSLATION_SCALE = 0.1
 ROTATION_SCALE = 0.1
-#: A raw unit of the opening change (the opening is in [0, 1]).
-OPENING_SCALE = 0.5
+#: The future opening is ``sigmoid(OPENING_LOGIT_SCALE * raw)``: a raw unit is a logit of 4 (98 %).
+OPENING_LOGIT_SCALE = 4.0
 GRIPPER_TOKEN_MODES = ("off", "images", "images+state")
 #: Width of the state features: position (3), the first two rotation columns (6), opening (1).
 STATE_DIM = 10
@@ -62,7 +66,7 @@ def patch_embedding_2d(hp: int, wp: int, dim: int, device: torch.device, dtype: 
 
 class GripperMotionHead(nn.Module):
     """``forward(tokens (B, V, P, D), grid (hp, wp), T_cam0_from_ee (B, 4, 4) | None, opening (B,) | None)
-    -> (translation (B, 3) m, rotvec (B, 3) rad, opening_change (B,))``, all in cam0."""
+    -> (translation (B, 3) m, rotvec (B, 3) rad, opening_next (B,) in [0, 1])``, all in cam0."""
 
     def __init__(self, config: GafModelConfig, max_views: int = 8) -> None:
         super().__init__()
@@ -114,7 +118,8 @@ class GripperMotionHead(nn.Module):
         pooled, _ = self.attn(q, keys, keys, need_weights=False)
         x = pooled[:, 0] if feats is None else torch.cat([pooled[:, 0], feats], dim=-1)
         raw = self.mlp(x)
-        return raw[:, 0:3] * TRANSLATION_SCALE, raw[:, 3:6] * ROTATION_SCALE, raw[:, 6] * OPENING_SCALE
+        opening_next = torch.sigmoid(raw[:, 6] * OPENING_LOGIT_SCALE)
+        return raw[:, 0:3] * TRANSLATION_SCALE, raw[:, 3:6] * ROTATION_SCALE, opening_next
 
 
 def rigid_motion(translation: Tensor, rotvec: Tensor, origin: Tensor | None) -> Tensor:

@@ -236,7 +236,11 @@ class GafLoss(nn.Module):
             token = gaussians is not None and gaussians.gripper_motion is not None
             if token and (self.gripper_weights["gripper_token"] > 0 or self.gripper_weights["gripper_mask"] > 0):
                 assert gaussians is not None and gaussians.gripper_motion is not None
-                assert gaussians.opening_change is not None and gaussians.gripper_weight is not None
+                if gaussians.opening_change is None or gaussians.gripper_weight is None:
+                    raise ValueError(
+                        "the gripper token's losses need its opening change: call the world model with the "
+                        "current opening (GaussianActionField.predict does)"
+                    )
                 tok = gripper_token_losses(
                     gaussians.gripper_motion, gaussians.opening_change, gaussians.gripper_weight, gripper
                 )

@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor
 
+from gafmodel.distributed import shared_denominator
 from gafmodel.geometry import invert_transform, pose_to_matrix
 from gafmodel.gripper import FINGER_MAX_TRAVEL, PART_LEFT, PART_RIGHT, render_gripper
 
@@ -79,6 +80,14 @@ def ee_from_state(state: Tensor) -> tuple[Tensor, Tensor]:
     return pose_to_matrix(state[..., :3].float(), state[..., 3:7].float()), state[..., 7].float().clamp(0, 1)
 
 
+def ee_motion_in_cam0(T_cam0_from_world: Tensor, T_world_from_ee: Tensor, T_world_from_ee_future: Tensor) -> Tensor:
+    """``T_motion (B, 4, 4)``: the hand's rigid motion over dt in camera 1's frame,
+    ``T_c0_w T_w_ee(t+dt) T_w_ee(t)^-1 T_c0_w^-1`` (all ``(B, 4, 4)``): a point on the hand at ``x`` (cam0, m)
+    at t is at ``T_motion x`` at t + dt."""
+    T_c0_w = T_cam0_from_world.float()
+    return T_c0_w @ T_world_from_ee_future @ invert_transform(T_world_from_ee) @ invert_transform(T_c0_w)
+
+
 def gripper_targets(
     K_inputs: Tensor,
     T_cam_from_world_inputs: Tensor,
@@ -112,8 +121,7 @@ def gripper_targets(
     p = torch.einsum("bij,bvhwj->bvhwi", T_c0_ee[:, :3, :3], r.points_ee.float()) + T_c0_ee[:, None, None, None, :3, 3]
     mask = r.mask.reshape(B, V * height * width)
     points = torch.where(r.mask[..., None], p, torch.zeros_like(p)).reshape(B, V * height * width, 3)
-    T_w_c0 = invert_transform(T_c_w[:, 0])
-    T_motion = T_c_w[:, 0] @ T_w_ee[:, 1] @ invert_transform(T_w_ee[:, 0]) @ T_w_c0
+    T_motion = ee_motion_in_cam0(T_c_w[:, 0], T_w_ee[:, 0], T_w_ee[:, 1])
     part = r.part.reshape(B, V * height * width)
     # Each finger slides along the EE y axis: +y for the left finger, -y for the right one.
     stroke = (opening[:, 1] - opening[:, 0]) * FINGER_MAX_TRAVEL  # (B,) m
@@ -133,9 +141,10 @@ def gripper_targets(
 
 
 def _masked_mean(err: Tensor, mask: Tensor) -> Tensor:
-    """Mean of ``err`` over ``mask`` (same shape), 0 (still in the graph) when the mask is empty."""
+    """Mean of ``err`` over ``mask`` (same shape), 0 (still in the graph) when the mask is empty; under
+    DDP over every rank's mask (:func:`gafmodel.distributed.shared_denominator`)."""
     m = mask.to(err.dtype)
-    return (err * m).sum() / m.sum().clamp_min(1.0)
+    return (err * m).sum() / shared_denominator(m.sum())
 
 
 def gripper_flow_loss(means: Tensor, delta_means: Tensor, targets: GripperTargets) -> Tensor:

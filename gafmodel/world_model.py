@@ -80,7 +80,8 @@ class Gaussians:
         sh: ``(B, N, 3, (d+1)^2)`` colour logits per SH coefficient, or None for view-independent colour.
         n_views, height, width: the input layout behind the flat index.
         gripper_motion: ``(B, 4, 4)`` the gripper token's rigid motion over dt in this frame, or None
-            (:mod:`gafmodel.gripper_motion`). opening_change: ``(B,)`` its opening change over dt.
+            (:mod:`gafmodel.gripper_motion`). opening_change: ``(B,)`` its opening change over dt (its
+            predicted opening at t + dt minus the current one; None without the current opening).
         gripper_weight: ``(B, N)`` in [0, 1], how much each Gaussian follows ``gripper_motion``.
     """
 
@@ -214,7 +215,9 @@ class GaussianActionField(nn.Module):
     [+ the gripper token, :class:`gafmodel.gripper_motion.GripperMotionHead`, when configured];
     all outputs in the first input camera's frame. With ``gripper_token="images+state"`` the forward
     also takes ``T_cam0_from_ee (B, 4, 4)`` (the current end-effector pose in that frame) and
-    ``opening (B,)`` in [0, 1]; :meth:`predict` reads both from a :class:`PairBatch`.
+    ``opening (B,)`` in [0, 1]; :meth:`predict` reads both from a :class:`PairBatch`. With
+    ``"images"`` they are optional: the head does not read them, the pose only places the pivot of its
+    motion and the opening turns its predicted opening into a change.
     """
 
     def __init__(self, config: GafModelConfig | None = None) -> None:
@@ -232,9 +235,11 @@ class GaussianActionField(nn.Module):
     def predict(self, batch: PairBatch) -> Gaussians:
         """The Gaussians of a :class:`PairBatch`'s inputs, with the end-effector inputs (and, with
         ``images+state``, the gripper's mesh mask) from its state at t and its calibration."""
-        if not self.needs_state or batch.state is None:
+        if self.gripper_head is None or batch.state is None:
             return self(batch.inputs, batch.K_inputs)
         T_cam0_from_ee, opening = ee_in_cam0(batch.T_cam_from_world_inputs[:, 0], batch.state[:, 0])
+        if not self.needs_state:  # images only: the head reads no state; the pose pivots its motion
+            return self(batch.inputs, batch.K_inputs, T_cam0_from_ee, opening)
         H, W = batch.inputs.shape[-2:]
         mask = gripper_input_mask(batch.K_inputs, batch.T_cam_from_world_inputs, batch.state[:, 0], H, W)
         return self(batch.inputs, batch.K_inputs, T_cam0_from_ee, opening, mask)
@@ -267,7 +272,9 @@ class GaussianActionField(nn.Module):
         if self.gripper_head is not None and out.gripper_weight is not None:
             p = self.config.patch_size
             grid = (H // p, W // p)
-            translation, rotvec, opening_change = self.gripper_head(hooks[-1], grid, T_cam0_from_ee, opening)
+            translation, rotvec, opening_next = self.gripper_head(hooks[-1], grid, T_cam0_from_ee, opening)
+            if opening is not None:
+                opening_change = opening_next - opening.to(opening_next.dtype)
             origin = None if T_cam0_from_ee is None else T_cam0_from_ee[:, :3, 3]
             motion = rigid_motion(translation, rotvec, origin)
             weight = flat(out.gripper_weight)

@@ -2,7 +2,7 @@
 """Fit a world model's gripper token on its own frozen decoder tokens (a second, cheap training stage).
 
     .venv/bin/python scripts/fit_gripper_token.py --checkpoint WM/model.pt --dataset DS --val-episodes 4 \\
-        [--steps 3000] [--batch-size 32] --out WM/model_token.pt
+        [--val-dataset DS_VAL] [--gripper-token images] [--steps 3000] [--batch-size 32] --out WM/model_token.pt
 
 Trained jointly with the renders at batch 1, the token sees one noisy pair per step and its gradient is
 clipped together with the whole network's. Here the backbone runs once per training pair (its last
@@ -11,11 +11,17 @@ decoder tokens are cached), and only :class:`gafmodel.gripper_motion.GripperMoti
 (motion at the end-effector origin, rotation, opening change) from the recorded states. Everything else
 in the checkpoint is unchanged. Prints the token's end-effector error at t + dt on the training and the
 held-out pairs (the last ``--val-episodes`` episodes, never trained on) against holding still.
+``--gripper-token images`` fits a fresh images-only head instead (the ablation without the end-effector
+state; the rest of the network is the checkpoint's). With
+``--val-dataset`` every episode of ``--dataset`` trains and the held-out episodes are the last
+``--val-episodes`` of ``--val-dataset`` (e.g. more demos for the token than the world model saw, held out
+on the world model's own held-out episodes; the two must not share episodes).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -28,8 +34,7 @@ from eval_world_model import split_by_episode
 
 from gafmodel.config import GafModelConfig
 from gafmodel.evaluation import as_float
-from gafmodel.geometry import invert_transform
-from gafmodel.motion_supervision import GripperTargets, ee_from_state, gripper_token_losses
+from gafmodel.motion_supervision import GripperTargets, ee_from_state, ee_motion_in_cam0, gripper_token_losses
 from gafmodel.world_model import GaussianActionField, ee_in_cam0, split_pair
 
 
@@ -47,8 +52,7 @@ def token_inputs(
             hooks = model.backbone(b.inputs, b.K_inputs)
             T_c0_ee, opening = ee_in_cam0(b.T_cam_from_world_inputs[:, 0], b.state[:, 0])
             T_w_ee, open_both = ee_from_state(b.state)
-            T_c0_w = b.T_cam_from_world_inputs[:, 0]
-            motion = T_c0_w @ T_w_ee[:, 1] @ invert_transform(T_w_ee[:, 0]) @ invert_transform(T_c0_w)
+            motion = ee_motion_in_cam0(b.T_cam_from_world_inputs[:, 0], T_w_ee[:, 0], T_w_ee[:, 1])
             for k, v in (("tokens", hooks[-1]), ("T_c0_ee", T_c0_ee), ("opening", opening), ("T_motion", motion),
                          ("change", open_both[:, 1] - open_both[:, 0])):  # fmt: skip
                 out[k].append(v)
@@ -62,7 +66,8 @@ def token_loss(model: GaussianActionField, data: dict[str, torch.Tensor], idx: t
     head = model.gripper_head
     assert head is not None
     T_c0_ee = data["T_c0_ee"][idx]
-    translation, rotvec, change = head(data["tokens"][idx], grid, T_c0_ee, data["opening"][idx])
+    translation, rotvec, opening_next = head(data["tokens"][idx], grid, T_c0_ee, data["opening"][idx])
+    change = opening_next - data["opening"][idx]
     origin = T_c0_ee[:, :3, 3]
     motion = rigid_motion(translation, rotvec, origin)
     n = len(idx)
@@ -74,7 +79,8 @@ def token_loss(model: GaussianActionField, data: dict[str, torch.Tensor], idx: t
     terms = gripper_token_losses(motion, change, torch.ones(n, 1), targets)
     moved = (motion[:, :3, :3] @ origin[..., None])[..., 0] + motion[:, :3, 3]
     true = (data["T_motion"][idx][:, :3, :3] @ origin[..., None])[..., 0] + data["T_motion"][idx][:, :3, 3]
-    return terms["gripper_token"], (moved - true).norm(dim=-1), (true - origin).norm(dim=-1)
+    opening_error = (change - data["change"][idx]).abs()
+    return terms["gripper_token"], (moved - true).norm(dim=-1), (true - origin).norm(dim=-1), opening_error
 
 
 def into_policy(model: GaussianActionField, src: Path, dst: Path) -> Path:
@@ -103,6 +109,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--checkpoint", required=True, help="model.pt of scripts/eval_world_model.py")
     ap.add_argument("--dataset", required=True)
     ap.add_argument("--val-episodes", type=int, default=4)
+    ap.add_argument("--val-dataset", default=None, help="hold out the last --val-episodes of this dataset "
+                    "instead, and train on every episode of --dataset")  # fmt: skip
+    ap.add_argument("--gripper-token", choices=("images+state", "images"), default=None,
+                    help="fit a fresh head of this kind instead of the checkpoint's own (images: the "
+                    "images-only ablation, no end-effector state)")  # fmt: skip
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--lr", type=float, default=1e-3)
@@ -120,15 +131,30 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     from gafdata.pairs import FramePairs
 
     ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=True)
-    model = GaussianActionField(GafModelConfig.from_dict(ckpt["config"]))
-    model.load_state_dict(ckpt["state_dict"])
-    if model.gripper_head is None or not model.needs_state:
-        raise SystemExit(f"{args.checkpoint}: the model has no gripper_token='images+state' to fit")
+    config = GafModelConfig.from_dict(ckpt["config"])
+    if config.gripper_token == "off":
+        raise SystemExit(f"{args.checkpoint}: the model has no gripper token to fit (gripper_token='off')")
+    state = ckpt["state_dict"]
+    if args.gripper_token is not None and args.gripper_token != config.gripper_token:
+        # The ablation: a fresh head of the other kind on the same frozen network.
+        config = dataclasses.replace(config, gripper_token=args.gripper_token)
+        state = {k: v for k, v in state.items() if not k.startswith("gripper_head.")}
+    model = GaussianActionField(config)
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    if unexpected or any(not k.startswith("gripper_head.") for k in missing):
+        raise SystemExit(f"{args.checkpoint}: its weights do not match its config ({(missing + unexpected)[:3]} ...)")
     pairs = FramePairs(args.dataset)
-    names = list(pairs.cameras)
-    train_idx, val_idx = split_by_episode(pairs, args.val_episodes)
+    if args.val_dataset is None:
+        val_pairs = pairs
+        train_idx, val_idx = split_by_episode(pairs, args.val_episodes)
+    else:
+        val_pairs = FramePairs(args.val_dataset)
+        train_idx, val_idx = list(range(len(pairs))), split_by_episode(val_pairs, args.val_episodes)[1]
+        if val_pairs[0]["images"].shape[-2:] != pairs[0]["images"].shape[-2:]:
+            raise SystemExit(f"--val-dataset {args.val_dataset}: its images are not the size of --dataset's")
     t0 = time.perf_counter()
-    train, val = token_inputs(model, pairs, train_idx, names), token_inputs(model, pairs, val_idx, names)
+    train = token_inputs(model, pairs, train_idx, list(pairs.cameras))
+    val = token_inputs(model, val_pairs, val_idx, list(val_pairs.cameras))
     H, W = pairs[0]["images"].shape[-2:]
     p = model.config.patch_size
     grid = (H // p, W // p)
@@ -140,11 +166,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         out = {}
         with torch.no_grad():
             for name, d in (("train", train), ("held_out", val)):
-                _, err, hold = token_loss(model, d, torch.arange(len(d["opening"])), grid)
+                _, err, hold, opening_err = token_loss(model, d, torch.arange(len(d["opening"])), grid)
                 out[f"{name}_mm"], out[f"{name}_hold_mm"] = float(err.mean() * 1e3), float(hold.mean() * 1e3)
+                out[f"{name}_opening_error"] = float(opening_err.mean())
         print(f"{tag}: token error at t+dt, training {out['train_mm']:.1f} mm (hold still {out['train_hold_mm']:.1f}), "
               f"held out {out['held_out_mm']:.1f} mm (hold still {out['held_out_hold_mm']:.1f}, "
-              f"ratio {out['held_out_mm'] / out['held_out_hold_mm']:.3f})")  # fmt: skip
+              f"ratio {out['held_out_mm'] / out['held_out_hold_mm']:.3f}); opening change error "
+              f"{out['train_opening_error']:.3f} / {out['held_out_opening_error']:.3f}")  # fmt: skip
         return out
 
     before = report("before")
@@ -156,7 +184,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     for step in range(1, args.steps + 1):
         head.train()
         idx = torch.randint(0, n, (min(args.batch_size, n),), generator=gen)
-        loss, _, _ = token_loss(model, train, idx, grid)
+        loss, _, _, _ = token_loss(model, train, idx, grid)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -168,7 +196,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print(f"wrote {args.out} ({time.perf_counter() - t0:.0f} s)")
     if args.into_policy:
         print(f"wrote {into_policy(model, Path(args.into_policy[0]), Path(args.into_policy[1]))}")
-    return {"before": before, "after": after}
+    return {"before": before, "after": after, "n_train": len(train_idx), "n_held_out": len(val_idx)}
 
 
 if __name__ == "__main__":

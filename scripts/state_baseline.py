@@ -1,14 +1,16 @@
 #!/usr/bin/env python
 """A proprioception-only reference for the init action: nearest training pairs by end-effector state.
 
-    .venv/bin/python scripts/state_baseline.py --dataset DS --val-episodes 4 [--dt 8] [--k 5]
+    .venv/bin/python scripts/state_baseline.py --dataset DS --val-episodes 4 [--val-dataset DS_VAL] [--dt 8] [--k 5]
 
 For every held-out pair (the last ``--val-episodes`` episodes, as ``scripts/eval_world_model.py``
 holds them out) it predicts the end effector's displacement over ``dt`` frames as the mean displacement
 of the ``k`` training pairs nearest in (EE position, opening), each coordinate standardised on the
 training pairs. No images. Reports the mean translation error at t + dt (mm) against holding still,
 their ratio and an episode-bootstrap 95 % interval of the ratio. It tells how much of a
-state-conditioned model's accuracy proprioception alone explains.
+state-conditioned model's accuracy proprioception alone explains. With ``--val-dataset``, as in
+``scripts/fit_gripper_token.py``, every pair of ``--dataset`` is a training pair and the held-out pairs
+are the last ``--val-episodes`` episodes of ``--val-dataset``.
 """
 
 from __future__ import annotations
@@ -68,14 +70,23 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--dataset", type=Path, required=True)
     ap.add_argument("--val-episodes", type=int, default=4)
+    ap.add_argument("--val-dataset", type=Path, default=None, help="hold out the last --val-episodes of this "
+                    "dataset instead, and train on every pair of --dataset")  # fmt: skip
     ap.add_argument("--dt", type=int, default=8, help="frames between t and t + dt (default 8)")
     ap.add_argument("--k", type=int, default=5)
     ap.add_argument("--bootstrap", type=int, default=2000)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     feats, disp, eps = load_pairs(args.dataset, args.dt)
-    held = np.unique(eps)[-args.val_episodes :]
-    val = np.isin(eps, held)
+    if args.val_dataset is None:
+        val = np.isin(eps, np.unique(eps)[-args.val_episodes :])
+    else:  # the held-out episodes get indices past every training episode's
+        f2, d2, e2 = load_pairs(args.val_dataset, args.dt)
+        held = np.isin(e2, np.unique(e2)[-args.val_episodes :])
+        offset = int(eps.max()) + 1 if len(eps) else 0
+        feats, disp = np.concatenate([feats, f2[held]]), np.concatenate([disp, d2[held]])
+        val = np.r_[np.zeros(len(eps), bool), np.ones(int(held.sum()), bool)]
+        eps = np.concatenate([eps, e2[held] + offset])
     train = ~val
     if not train.any() or not val.any():
         raise SystemExit(f"{args.dataset}: need training and held-out pairs, got {train.sum()} and {val.sum()}")

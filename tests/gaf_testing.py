@@ -50,3 +50,22 @@ def write_tiny(out: Path, lengths=(12, 5, 10), video: bool = False, masks: bool 
                 )
             w.save_episode()
     return out
+
+
+def pybullet_eval_args(policy: str, out: Path) -> list[str]:
+    """``lerobot-eval`` arguments: one 8-step ``push_button`` rollout of ``policy`` (a checkpoint folder or
+    Hub repo id) in the gaf PyBullet env at 32x32 with 1 novel view (the tiny simulated datasets' rig),
+    on CPU, results in ``out``."""
+    return [
+        f"--policy.path={policy}",
+        "--env.type=gaf_pybullet",
+        "--env.task=push_button",
+        "--env.observation_width=32",
+        "--env.observation_height=32",
+        "--env.n_novel=1",
+        "--env.episode_length=8",
+        "--eval.n_episodes=1",
+        "--eval.batch_size=1",
+        "--policy.device=cpu",
+        f"--output_dir={out}",
+    ]

@@ -35,18 +35,53 @@ def _dataset(out: Path, episodes: int = 4, length: int = 12, size: int = 32) -> 
     return out
 
 
-def test_fitting_the_token_beats_holding_still_on_a_held_out_episode(tmp_path: Path) -> None:
-    data = _dataset(tmp_path / "ds")
+def _checkpoint(tmp_path: Path) -> tuple[GaussianActionField, Path]:
+    """A small untrained ``images+state`` world model and its saved checkpoint."""
     torch.manual_seed(0)
     model = GaussianActionField(small_config(gripper_token="images+state"))
     ckpt = tmp_path / "model.pt"
     torch.save({"config": model.config.to_dict(), "state_dict": model.state_dict()}, ckpt)
+    return model, ckpt
+
+
+def test_fitting_the_token_beats_holding_still_on_a_held_out_episode(tmp_path: Path) -> None:
+    data = _dataset(tmp_path / "ds")
+    model, ckpt = _checkpoint(tmp_path)
     args = ["--checkpoint", str(ckpt), "--dataset", str(data), "--val-episodes", "1", "--steps", "300",
             "--batch-size", "16", "--out", str(tmp_path / "fit.pt")]  # fmt: skip
     out = fit_gripper_token.main(args)
     before, after = out["before"], out["after"]
     assert before["held_out_mm"] > 0.9 * before["held_out_hold_mm"]  # an untrained token does not move
     assert after["held_out_mm"] < 0.3 * after["held_out_hold_mm"]
+    assert after["held_out_opening_error"] < 0.05  # the opening stays at 1 in these episodes
     fitted = torch.load(tmp_path / "fit.pt", weights_only=True)["state_dict"]
     changed = [k for k in fitted if not torch.equal(fitted[k], model.state_dict()[k])]
     assert changed and all(k.startswith("gripper_head.") for k in changed)
+
+
+def test_a_separate_held_out_dataset_trains_on_every_episode_of_the_other(tmp_path: Path) -> None:
+    """``--val-dataset``: all episodes of ``--dataset`` train; the held-out ones come from the other."""
+    train, held = _dataset(tmp_path / "train", episodes=3), _dataset(tmp_path / "held", episodes=2)
+    _, ckpt = _checkpoint(tmp_path)
+    args = ["--checkpoint", str(ckpt), "--dataset", str(train), "--val-dataset", str(held), "--val-episodes", "1",
+            "--steps", "300", "--batch-size", "16", "--out", str(tmp_path / "fit.pt")]  # fmt: skip
+    out = fit_gripper_token.main(args)
+    assert out["after"]["held_out_mm"] < 0.3 * out["after"]["held_out_hold_mm"]
+    # 3 training episodes against 1 held-out episode, all of the same length
+    assert out["n_train"] == 3 * out["n_held_out"]
+
+
+def test_the_images_only_ablation_fits_a_fresh_head_without_state(tmp_path: Path) -> None:
+    """``--gripper-token images``: the same frozen network, a new head that reads no end-effector state
+    (the motion here is the same in every pair, so the images-only head can learn it too)."""
+    data = _dataset(tmp_path / "ds")
+    model, ckpt = _checkpoint(tmp_path)
+    args = ["--checkpoint", str(ckpt), "--dataset", str(data), "--val-episodes", "1", "--steps", "300",
+            "--batch-size", "16", "--gripper-token", "images", "--out", str(tmp_path / "fit.pt")]  # fmt: skip
+    out = fit_gripper_token.main(args)
+    assert out["after"]["held_out_mm"] < 0.3 * out["after"]["held_out_hold_mm"]
+    fitted = torch.load(tmp_path / "fit.pt", weights_only=True)
+    assert fitted["config"]["gripper_token"] == "images"
+    assert not any(k.startswith("gripper_head.state_embed") for k in fitted["state_dict"])
+    backbone = [k for k in fitted["state_dict"] if k.startswith("backbone.")]
+    assert backbone and all(torch.equal(fitted["state_dict"][k], model.state_dict()[k]) for k in backbone)

@@ -151,3 +151,23 @@ def test_with_state_the_mesh_mask_decides_which_gaussians_follow_the_token() -> 
     shift = torch.tensor([0.05, 0.0, 0.0])  # 0.5 raw = 5 cm along camera 1's x, no rotation
     assert torch.allclose(g.delta_means[mask], shift.expand(int(mask.sum()), 3), atol=1e-5)
     assert float(g.delta_means[~mask].norm(dim=-1).max()) < 0.01
+
+
+def test_the_head_predicts_the_future_opening_so_the_common_answer_closes_an_open_gripper() -> None:
+    """Issue 13: push_button's demos close the gripper in 1 pair of 26; regressed on the change, the
+    fitted token answered "no change" (-0.016) there too and the init action never closed. The head now
+    predicts the opening at t + dt: its common answer ("closed") is a change of -1 from an open gripper."""
+    K, T, state = scene()
+    images = torch.rand(1, 2, 3, SIZE, SIZE, generator=torch.Generator().manual_seed(0))
+    model = GaussianActionField(small_config(gripper_token="images+state"))
+    with torch.no_grad():
+        model.gripper_head.mlp[-1].bias[6] = -3.0  # a constant "closed" (sigmoid(-12)), whatever the inputs
+    T_c0_ee = T[:, 0] @ geo.pose_to_matrix(state[:, 0, :3], state[:, 0, 3:7])
+    with torch.no_grad():
+        opened = model(images, K, T_c0_ee, torch.ones(1))
+        closed = model(images, K, T_c0_ee, torch.zeros(1))
+    assert opened.opening_change is not None and closed.opening_change is not None
+    assert float(opened.opening_change) == pytest.approx(-1.0, abs=1e-4)
+    assert float(closed.opening_change) == pytest.approx(0.0, abs=1e-4)
+    # Without the current opening there is no change to report (the token's loss then refuses).
+    assert GaussianActionField(small_config(gripper_token="images"))(images, K).opening_change is None

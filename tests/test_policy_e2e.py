@@ -86,6 +86,7 @@ def test_sim_convert_train_both_stages_and_eval(tmp_path):
     _run([str(BIN / "gafdata"), "convert", str(demos), "--out", str(ds)], tmp_path)
     wm = _train(ds, tmp_path / "wm", "world_model", [])
     # The refiner is pushed the LeRobot way to the local test Hub, then evaluated from its repo id.
+    from gaf_testing import pybullet_eval_args
     from hub_server import hub_environment
 
     with hub_environment(tmp_path / "hub", token="hf_gafE2eToken0123456789") as hub:
@@ -99,24 +100,7 @@ def test_sim_convert_train_both_stages_and_eval(tmp_path):
         card = files["README.md"].decode()
         assert "gaf" in card and "| policy type | `gaf` |" in card
         out = tmp_path / "eval"
-        _run(
-            [
-                str(BIN / "lerobot-eval"),
-                "--policy.path=tester/gaf-e2e",
-                "--env.type=gaf_pybullet",
-                "--env.task=push_button",
-                "--env.observation_width=32",
-                "--env.observation_height=32",
-                "--env.n_novel=1",
-                "--env.episode_length=8",
-                "--eval.n_episodes=1",
-                "--eval.batch_size=1",
-                "--policy.device=cpu",
-                f"--output_dir={out}",
-            ],
-            tmp_path,
-            online=True,
-        )
+        _run([str(BIN / "lerobot-eval"), *pybullet_eval_args("tester/gaf-e2e", out)], tmp_path, online=True)
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
     assert 0.0 <= info["overall"]["pc_success"] <= 100.0

@@ -181,6 +181,11 @@ def test_timesteps_start_at_the_init_noise_level():
     assert len(full) == 3 and full[0] == r.config.num_train_timesteps - 1
     with pytest.raises(ValueError, match="init_noise_level"):
         RefinerConfig(init_noise_level=0.0)
+    # The lowest start, 3 steps over 50, is 0.06: it samples (0.05 used to crash inside DDIM's set_timesteps).
+    low = _refiner(init_noise_level=0.06, num_inference_steps=3)
+    assert low.timesteps(from_init=True) == sorted(low.timesteps(from_init=True), reverse=True)
+    with pytest.raises(ValueError, match="lowest start"):
+        RefinerConfig(init_noise_level=0.05, num_inference_steps=3, num_train_timesteps=50)
 
 
 def test_sampling_is_reproducible_with_a_seeded_generator():

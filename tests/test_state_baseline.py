@@ -38,3 +38,13 @@ def test_state_baseline_refuses_a_folder_without_data(tmp_path: Path) -> None:
     with pytest.raises(SystemExit, match="no data"):
         state_baseline.main(["--dataset", str(tmp_path)])
     assert np.isfinite(state_baseline.bootstrap_ratio(np.ones(4), np.ones(4), np.array([0, 0, 1, 1]), 10)).all()
+
+
+def test_a_separate_held_out_dataset_holds_out_its_last_episodes_only(tmp_path: Path) -> None:
+    """``--val-dataset``: every pair of ``--dataset`` trains, the last episodes of the other are held out."""
+    _dataset(tmp_path / "train", episodes=3)
+    _dataset(tmp_path / "held", episodes=4)
+    out = state_baseline.main(["--dataset", str(tmp_path / "train"), "--val-dataset", str(tmp_path / "held"),
+                               "--val-episodes", "1", "--dt", "4", "--k", "3", "--bootstrap", "50"])  # fmt: skip
+    assert out["train_pairs"] == 3 * 16 and out["val_pairs"] == 16
+    assert out["state_knn_mm"] < 1.0

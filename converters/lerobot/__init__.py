@@ -140,6 +140,22 @@ def add_arguments(group: argparse._ArgumentGroup) -> None:
     )
 
 
+def shards(inputs: list[str], args: argparse.Namespace, parts: int) -> list:
+    """``--engine ray``: the source's (selected) episodes in up to ``parts`` runs that follow one another,
+    each converted with ``--lerobot-episodes`` set to its run."""
+    from converters.lerobot.pipeline import check_arguments, single_input, source_episodes
+    from gafdata.ray_engine import ranges_text, shard_groups
+    from gafdata.shards import Shard
+
+    inp = single_input(inputs)
+    check_arguments(inp, args)  # argument mistakes once, before any task starts
+    episodes = source_episodes(inp, getattr(args, "source_revision", None), getattr(args, "lerobot_episodes", None))
+    return [
+        Shard(f"{inp} episodes {ranges_text(g)}", [inp], {"lerobot_episodes": ranges_text(g)})
+        for g in shard_groups(episodes, parts)
+    ]
+
+
 def convert(inputs: list[str], args: argparse.Namespace) -> Path:
     from converters.lerobot.pipeline import convert as _convert
 

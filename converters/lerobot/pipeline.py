@@ -137,6 +137,13 @@ def _parse_episode_list(text: str | None, total: int, where: str) -> list[int] |
     return sorted(set(out))
 
 
+def single_input(inputs: list[str]) -> str:
+    """The one dataset of a LeRobot conversion, or a one-line error for several."""
+    if len(inputs) != 1:
+        raise ConversionError(f"lerobot: convert one dataset at a time (got {len(inputs)} inputs)")
+    return inputs[0]
+
+
 def check_arguments(inp: str, args: argparse.Namespace) -> None:
     """Fail fast on argument mistakes, reading only JSON, YAML and parquet metadata (no LeRobot, no
     torch): a missing --calibration or --urdf file, --lerobot-episodes out of range, a --camera-map
@@ -196,6 +203,32 @@ def _check_video_files(root: Path, info: dict[str, Any], episodes: list[int] | N
                     )
 
 
+def _hub_info(repo_id: str, revision: str | None) -> dict[str, Any]:
+    """``meta/info.json`` of a Hub dataset (its version checked); Hub errors are the caller's to word."""
+    from huggingface_hub import hf_hub_download
+
+    path = hf_hub_download(repo_id, "meta/info.json", repo_type="dataset", revision=revision)
+    info = json.loads(Path(path).read_text())
+    _check_version(info, repo_id)
+    return info
+
+
+def source_episodes(inp: str, revision: str | None = None, episodes: str | None = None) -> list[int]:
+    """The source episode indices a conversion of ``inp`` reads (``--lerobot-episodes``, else all), from
+    ``meta/info.json`` alone (downloaded for a Hub repo id)."""
+    path = Path(inp)
+    if path.is_dir():
+        info = _read_info(path)
+        _check_version(info, str(path))
+    else:
+        from gafdata.hub import _hub_errors
+
+        with _hub_errors("download of", inp, "check the repo id or convert a local LeRobot dataset folder"):
+            info = _hub_info(inp, revision)
+    total = int(info.get("total_episodes", 0))
+    return _parse_episode_list(episodes, total, inp) or list(range(total))
+
+
 def open_source(inp: str, revision: str | None = None, episodes: str | None = None) -> Source:
     """Open a local LeRobot dataset folder or download a Hub repo id into LeRobot's cache."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -241,12 +274,7 @@ def open_source(inp: str, revision: str | None = None, episodes: str | None = No
                 from huggingface_hub import hf_hub_download
                 from huggingface_hub.errors import EntryNotFoundError, LocalEntryNotFoundError
 
-                info = json.loads(
-                    Path(
-                        hf_hub_download(repo_id, "meta/info.json", repo_type="dataset", revision=revision)
-                    ).read_text()
-                )
-                _check_version(info, repo_id)
+                info = _hub_info(repo_id, revision)
                 try:
                     hf_hub_download(repo_id, "meta/gaf.json", repo_type="dataset", revision=revision)
                 except LocalEntryNotFoundError:
@@ -837,9 +865,7 @@ def convert(inputs: list[str], args: argparse.Namespace) -> Path:
     from gafdata.profile import DEFAULT_DT_FRAMES, CameraSpec
     from gafdata.writer import FramePairWriter
 
-    if len(inputs) != 1:
-        raise ConversionError(f"lerobot: convert one dataset at a time (got {len(inputs)} inputs)")
-    check_arguments(inputs[0], args)  # argument mistakes fail here, before LeRobot or torch is imported
+    check_arguments(single_input(inputs), args)  # argument mistakes fail here, before LeRobot or torch is imported
     masks = bool(getattr(args, "masks", False))
     src = open_source(
         inputs[0], getattr(args, "source_revision", None), getattr(args, "lerobot_episodes", None)

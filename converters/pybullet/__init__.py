@@ -50,6 +50,14 @@ def add_arguments(group) -> None:
     )
 
 
+def shards(inputs: list[str], args: argparse.Namespace, parts: int) -> list:
+    """One shard per episode folder under the inputs (``--engine ray``)."""
+    from converters.pybullet.replay import require_manifests
+    from gafdata.shards import Shard
+
+    return [Shard(str(m.parent), [str(m.parent)]) for m in require_manifests([str(i) for i in inputs])]
+
+
 def convert(inputs: list[str], args: argparse.Namespace) -> Path:
     from converters.pybullet.replay import convert_demos
 

@@ -154,6 +154,14 @@ def find_manifests(inputs: list[str]) -> list[Path]:
     return found
 
 
+def require_manifests(inputs: list[str]) -> list[Path]:
+    """:func:`find_manifests`, or a one-line error when the inputs hold none."""
+    found = find_manifests(inputs)
+    if not found:
+        raise ConversionError(f"{' '.join(inputs)}: no {MANIFEST_NAME} found (expected DIR/*/{MANIFEST_NAME})")
+    return found
+
+
 def is_demo_folder(path: str | Path) -> bool:
     """Cheap check: the folder (or one of its sub-folders) holds a manifest of our format."""
     ms = find_manifests([str(path)])
@@ -432,11 +440,7 @@ def convert_demos(
     from gafdata.profile import DEFAULT_DT_FRAMES, CameraSpec
     from gafdata.writer import FramePairWriter, source_inputs
 
-    manifests = find_manifests(inputs)
-    if not manifests:
-        raise ConversionError(
-            f"{' '.join(inputs)}: no {MANIFEST_NAME} found (expected DIR/*/{MANIFEST_NAME})"
-        )
+    manifests = require_manifests(inputs)
     metas = [load_manifest(mp) for mp in manifests]
     fps_set = {float(m["fps"]) for m in metas}
     if len(fps_set) > 1:

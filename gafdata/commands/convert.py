@@ -58,7 +58,32 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="discard a kept partial conversion (.NAME.partial beside --out) instead of refusing to start over",
     )
-    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="parallel workers: the CPUs of the local Ray instance with --engine ray (default: every core), "
+        "else worker processes and decode threads of the serial engine (default 1)",
+    )
+    p.add_argument(
+        "--engine",
+        choices=["serial", "ray"],
+        default="serial",
+        help="serial (default): one process writes the dataset; ray: one Ray task per recording (episode "
+        "groups for a LeRobot dataset), each into a shard, merged with LeRobot's aggregate and published at once",
+    )
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="auto|HOST:PORT",
+        help="with --engine ray: run the tasks on this Ray cluster (its nodes see the inputs and --out at the "
+        "same paths) instead of a local instance",
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="with --engine ray: publish nothing when a recording fails (default: publish the others, exit 1)",
+    )
     p.add_argument(
         "--source-kind",
         choices=None,
@@ -75,9 +100,14 @@ INPUT_OPTIONS = ("mapping", "calibration", "urdf")
 
 
 def run(args: argparse.Namespace) -> int:
-    from gafdata.errors import ConversionError
+    from gafdata.errors import ConversionError, GafDataError
     from gafdata.writer import check_output, check_partial
 
+    if args.engine != "ray" and (args.ray_address or args.strict):
+        flag = "--ray-address" if args.ray_address else "--strict"
+        raise GafDataError(f"{flag}: works with --engine ray only (the serial engine publishes all or nothing)")
+    if args.engine == "ray" and getattr(args, "resume", False):
+        raise GafDataError("--resume: works with the serial engine only; --engine ray converts every recording again")
     read = [*args.inputs, *(v for v in (getattr(args, o, None) for o in INPUT_OPTIONS) if v)]
     check_output(args.out, read, overwrite=args.overwrite)  # before any converter reads or writes
     check_partial(args.out, resume=getattr(args, "resume", False), force=args.force)
@@ -92,6 +122,12 @@ def run(args: argparse.Namespace) -> int:
             f"{' '.join(map(str, args.inputs))}: not a recognised source (supported: {kinds}); "
             "check the path or pass --source-kind"
         )
+    if args.engine == "ray":
+        from gafdata.ray_engine import convert_with_ray
+
+        out, failed = convert_with_ray(chosen[0], list(args.inputs), args)
+        print(f"wrote {out}")
+        return 1 if failed else 0
     out = chosen[0].convert(list(args.inputs), args)
     print(f"wrote {out}")
     return 0

@@ -38,6 +38,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from gafmodel.distributed import rank_rows, shared_denominator
 from gafmodel.geometry import invert_transform, make_transform, matrix_to_rotvec, rotvec_to_matrix
 from gafmodel.init_action import rigid_transform
 from gafmodel.refiner.guidance import Guidance, render_guidance
@@ -102,6 +103,14 @@ class RefinerConfig:
             raise ValueError(f"init_noise_level must be in (0, 1], got {self.init_noise_level}")
         if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
             raise ValueError("num_inference_steps must be in [1, num_train_timesteps]")
+        lowest = self.num_inference_steps / self.num_train_timesteps
+        if self.init_noise_level < lowest - 1e-9:
+            # DDIM spaces num_inference_steps over at most num_train_timesteps: no finer start exists.
+            raise ValueError(
+                f"init_noise_level {self.init_noise_level} is below the lowest start of {self.num_inference_steps} "
+                f"DDIM steps over a {self.num_train_timesteps}-step schedule ({lowest:.3g}): raise it or use fewer "
+                "num_inference_steps"
+            )
         if self.x0_source not in ("points", "eps"):
             raise ValueError(f"x0_source must be 'points' or 'eps', got {self.x0_source!r}")
         if (self.action_low is None) != (self.action_high is None):
@@ -282,14 +291,16 @@ class ActionRefiner(nn.Module):
         """Training loss for ground-truth relative poses ``(B, S, 4, 4)`` and openings ``(B, S)`` in [0, 1].
 
         ``valid (B, S)`` bool masks padded steps out of every term. Returns ``loss`` and its detached
-        parts ``loss_D``, ``loss_eps``, ``loss_g``.
+        parts ``loss_D``, ``loss_eps``, ``loss_g``. Under DDP the noise, timesteps and masked means are
+        those of the global batch (:mod:`gafmodel.distributed`).
         """
         B, S = T_ee_from_target.shape[:2]
         dev = inp.images.device
         valid = torch.ones(B, S, dtype=torch.bool, device=dev) if valid is None else valid.bool()
         x0 = self.encode(T_ee_from_target.float())
-        eps = torch.randn(x0.shape, generator=generator, device=dev, dtype=x0.dtype)
-        t = torch.randint(0, self.config.num_train_timesteps, (B,), generator=generator, device=dev)
+        shape, n_steps = x0.shape[1:], self.config.num_train_timesteps
+        eps = rank_rows(lambda n: torch.randn((n, *shape), generator=generator, device=dev, dtype=x0.dtype), B)
+        t = rank_rows(lambda n: torch.randint(0, n_steps, (n,), generator=generator, device=dev), B)
         x_t = self.scheduler.add_noise(x0, eps, t)
         T_noisy = self.decode(x_t)
         with torch.no_grad():
@@ -303,14 +314,15 @@ class ActionRefiner(nn.Module):
         x_true = torch.einsum("bsij,bcshwj->bcshwi", R_g, p) + t_g[:, None, :, None, None]
         D_gt = (x_true - x_noisy) / self.config.translation_range
         m = g.mask & valid[:, None, :, None, None]
-        n_px = m.sum().clamp_min(1)
+        n_px = shared_denominator(m.sum())
         loss_D = ((D_hat - D_gt).abs().sum(-1) * m).sum() / (3 * n_px)
         vs = valid.to(x0.dtype)
-        loss_eps = ((eps_hat - eps).abs().mean(-1) * vs).sum() / vs.sum().clamp_min(1)
+        n_valid = shared_denominator(vs.sum())
+        loss_eps = ((eps_hat - eps).abs().mean(-1) * vs).sum() / n_valid
         bce = F.binary_cross_entropy_with_logits(
             g_logit, target_opening.float().clamp(0, 1), reduction="none"
         )
-        loss_g = (bce * vs).sum() / vs.sum().clamp_min(1)
+        loss_g = (bce * vs).sum() / n_valid
         wD, we, wg = self.config.loss_weights
         total = wD * loss_D + we * loss_eps + wg * loss_g
         return {

@@ -24,6 +24,7 @@ from torch import Tensor
 
 from gafdata.errors import GafDataError
 from gafmodel.config import GafModelConfig
+from gafmodel.distributed import from_rank0
 from gafmodel.geometry import invert_transform, matrix_to_pose, pose_to_matrix
 from gafmodel.gripper import render_gripper
 from gafmodel.init_action import init_action, predicted_opening
@@ -36,7 +37,7 @@ from gafmodel.refiner.diffusion import (
     absolute_from_relative,
     relative_from_absolute,
 )
-from gafmodel.world_model import GaussianActionField, ee_in_cam0, gripper_input_mask, split_pair
+from gafmodel.world_model import GaussianActionField, ee_in_cam0, split_pair
 
 from .configuration_gaf import CALIBRATION_KEY, IMAGE_PREFIX, STATE_KEY, GafConfig
 
@@ -317,7 +318,9 @@ class GafPolicy(PreTrainedPolicy):
             cfg.target_cameras,
         )
         if cfg.scene_priors and self.training and not self.gaf.has_scene_priors:
-            self.gaf.set_scene_priors(pair.T_cam_from_world_inputs[0], cfg.prior_plane_height)
+            # Under DDP every rank starts from rank 0's first sample (that of one process at the global
+            # batch): the priors set weights, which DDP does not synchronise after its first broadcast.
+            self.gaf.set_scene_priors(from_rank0(pair.T_cam_from_world_inputs[0]), cfg.prior_plane_height)
         g = self.gaf.predict(pair)
         background = torch.tensor(cfg.render_background, dtype=pair.targets.dtype, device=pair.targets.device)
         rendered, _ = render_targets(g, pair, background=background, backend=cfg.render_backend)
@@ -328,9 +331,10 @@ class GafPolicy(PreTrainedPolicy):
         fut = torch.where(future_ok[:, None, None, None, None], rendered[:, 1], pair.targets[:, 1])
         rendered = torch.stack([rendered[:, 0], fut], dim=1)
         if self._loss_fn is None:
+            # Built at the first step, after the policy has moved: LPIPS's VGG goes to the batch's device.
             self._loss_fn = GafLoss(
                 lpips_weight=cfg.lpips_weight, pyramid=tuple(cfg.loss_pyramid), **cfg.gripper_loss_weights()
-            )
+            ).to(rendered.device)
         gripper = None
         if self._loss_fn.uses_gripper:
             from gafmodel.motion_supervision import pair_gripper_targets
@@ -394,17 +398,29 @@ class GafPolicy(PreTrainedPolicy):
         return out["loss"], {k: float(v) for k, v in out.items() if k != "loss"}
 
     # -- inference -----------------------------------------------------------------------------------
-    def _gaussians(self, batch: dict[str, Tensor]) -> tuple[Any, Tensor, Tensor, Tensor]:
-        """GAF on the world-model cameras: Gaussians, their K, T_cam_from_world and images."""
+    def _gaussians(self, batch: dict[str, Tensor]) -> tuple[Any, Tensor, Tensor, Tensor, Any]:
+        """GAF on the world-model cameras: Gaussians, their K, T_cam_from_world, images and, with
+        ``gripper_token=images+state``, the gripper mesh rendered at the current state into those views
+        (:func:`gafmodel.gripper.render_gripper`; its mask replaces the learned gripper weight, and
+        :meth:`_init_action` reuses it), else None."""
         assert self.gaf is not None
         images, K, T = self._camera_tensors(batch, list(self.config.world_model_cameras))
         if not self.gaf.needs_state:
-            return self.gaf(images, K), K, T, images
+            return self.gaf(images, K), K, T, images, None
         state = batch[STATE_KEY]
         state = state[:, 0] if state.dim() == 3 else state
         T_cam0_from_ee, opening = ee_in_cam0(T[:, 0], state)
-        mask = gripper_input_mask(K, T, state, images.shape[-2], images.shape[-1], self.config.guidance_mesh)
-        return self.gaf(images, K, T_cam0_from_ee, opening, mask), K, T, images
+        gripper = self._render_gripper(K, T, self._ee(state)[0], opening, images.shape[-1], images.shape[-2])
+        return self.gaf(images, K, T_cam0_from_ee, opening, gripper.mask), K, T, images, gripper
+
+    def _render_gripper(
+        self, K: Tensor, T: Tensor, T_world_from_ee: Tensor, opening: Tensor, width: int, height: int
+    ) -> Any:
+        """The gripper mesh (``guidance_mesh``, the one GAF's gripper terms were trained with) at the
+        poses ``T_world_from_ee (B, 4, 4)`` in the views ``K (B, V, 3, 3)``, ``T (B, V, 4, 4)``."""
+        with torch.no_grad():
+            T_cam_from_ee = T.float() @ T_world_from_ee.float()[:, None]
+            return render_gripper(T_cam_from_ee, K.float(), width, height, opening, self.config.guidance_mesh)
 
     def _gaf_renders(self, batch: dict[str, Tensor], inp: RefinerInputs, gauss: Any = None) -> Tensor:
         """The guidance's GAF channel, ``(B, C, 3, H, W)``: GAF's scene rendered into each guidance camera,
@@ -414,7 +430,7 @@ class GafPolicy(PreTrainedPolicy):
         ``gauss``: the output of :meth:`_gaussians` when already computed for this batch.
         """
         cfg = self.config
-        g, _, T_wm, _ = gauss if gauss is not None else self._gaussians(batch)
+        g, _, T_wm = (gauss if gauss is not None else self._gaussians(batch))[:3]
         T_cam_from_cam0 = inp.T_cam_from_world @ invert_transform(T_wm[:, 0])[:, None]
         H, W = inp.images.shape[-2:]
         background = torch.tensor(cfg.render_background, dtype=inp.K.dtype, device=inp.K.device)
@@ -427,16 +443,16 @@ class GafPolicy(PreTrainedPolicy):
         return out
 
     def _init_action(
-        self, g: Any, K: Tensor, T: Tensor, T_world_from_ee: Tensor, opening: Tensor
+        self, g: Any, K: Tensor, T: Tensor, T_world_from_ee: Tensor, opening: Tensor, gripper: Any = None
     ) -> tuple[Tensor, Tensor]:
         """GAF's init action: ``(B, n_action_steps, 4, 4)`` world-frame targets and the gripper command
         ``(B, n_action_steps)`` in [0, 1], both interpolated from now to GAF's predicted motion over
         ``dt_frames`` (the opening from the fingers' future Gaussians,
         :func:`gafmodel.init_action.predicted_opening`). Hold still, keeping the opening, where the
-        gripper is not seen."""
+        gripper is not seen. ``gripper``: the mesh at the current pose in these views, when
+        :meth:`_gaussians` already rendered it."""
         B = K.shape[0]
-        T_cam_from_ee = T @ T_world_from_ee[:, None]
-        r = render_gripper(T_cam_from_ee, K, g.width, g.height, opening)
+        r = gripper if gripper is not None else self._render_gripper(K, T, T_world_from_ee, opening, g.width, g.height)
         mask = r.mask
         steps = self.config.dt_frames
         out = T_world_from_ee[:, None].expand(B, steps, 4, 4).clone()
@@ -484,10 +500,10 @@ class GafPolicy(PreTrainedPolicy):
         if self.gaf is not None:
             t0 = time.perf_counter()
             gauss = self._gaussians(batch)
-            g, K, T, _ = gauss
+            g, K, T, _, gripper = gauss
             tm["gaf"] = tm.get("gaf", 0.0) + time.perf_counter() - t0
             t0 = time.perf_counter()
-            T_init, grip_init = self._init_action(g, K, T, T_world_from_ee, opening)
+            T_init, grip_init = self._init_action(g, K, T, T_world_from_ee, opening, gripper)
             tm["init_action"] = tm.get("init_action", 0.0) + time.perf_counter() - t0
         if self.refiner is None:  # the init-action arm: GAF's motion and GAF's predicted opening
             assert T_init is not None and grip_init is not None
