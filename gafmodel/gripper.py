@@ -339,6 +339,22 @@ def render_gripper(
     )
 
 
+def render_gripper_in_views(
+    K: Tensor,
+    T_cam_from_world: Tensor,
+    T_world_from_ee: Tensor,
+    opening: Tensor,
+    width: int,
+    height: int,
+    mesh: str | GripperMesh = "collision",
+) -> GripperRender:
+    """:func:`render_gripper` at world-frame poses ``T_world_from_ee (B, 4, 4)`` with openings ``(B,)``
+    into the views ``K (B, V, 3, 3)``, ``T_cam_from_world (B, V, 4, 4)``, without gradients."""
+    with torch.no_grad():
+        T_cam_from_ee = T_cam_from_world.float() @ T_world_from_ee.float()[:, None]
+        return render_gripper(T_cam_from_ee, K.float(), width, height, opening, mesh)
+
+
 def composite(images: Tensor, render: GripperRender) -> Tensor:
     """Paint the gripper over images: ``images (..., C, H, W, 3)`` in [0, 1] -> same shape."""
     return torch.where(render.mask[..., None], render.rgb.to(images.dtype), images)

@@ -393,13 +393,11 @@ def gripper_input_mask(
     """The gripper's pixels ``(B, V, height, width)`` bool in the input views ``K (B, V, 3, 3)``,
     ``T_cam_from_world (B, V, 4, 4)``: the gripper mesh rendered at the states ``(B, 8)`` at t
     (end-effector pose and opening)."""
-    from gafmodel.gripper import render_gripper
+    from gafmodel.gripper import render_gripper_in_views
     from gafmodel.motion_supervision import ee_from_state
 
     T_world_from_ee, opening = ee_from_state(state)
-    T_cam_from_ee = T_cam_from_world.float() @ T_world_from_ee[:, None]
-    with torch.no_grad():
-        return render_gripper(T_cam_from_ee, K.float(), width, height, opening, mesh).mask
+    return render_gripper_in_views(K, T_cam_from_world, T_world_from_ee, opening, width, height, mesh).mask
 
 
 DEFAULT_INPUT_CAMERAS = ("front_left", "front_right")

@@ -34,8 +34,9 @@ from eval_world_model import split_by_episode
 
 from gafmodel.config import GafModelConfig
 from gafmodel.evaluation import as_float
+from gafmodel.geometry import transform_points
 from gafmodel.motion_supervision import GripperTargets, ee_from_state, ee_motion_in_cam0, gripper_token_losses
-from gafmodel.world_model import GaussianActionField, ee_in_cam0, split_pair
+from gafmodel.world_model import GaussianActionField, split_pair
 
 
 def token_inputs(
@@ -50,9 +51,10 @@ def token_inputs(
             b = split_pair(as_float(pairs[i]), names, target_cameras=names)  # only the inputs are used
             assert b.state is not None
             hooks = model.backbone(b.inputs, b.K_inputs)
-            T_c0_ee, opening = ee_in_cam0(b.T_cam_from_world_inputs[:, 0], b.state[:, 0])
-            T_w_ee, open_both = ee_from_state(b.state)
-            motion = ee_motion_in_cam0(b.T_cam_from_world_inputs[:, 0], T_w_ee[:, 0], T_w_ee[:, 1])
+            T_w_ee, open_both = ee_from_state(b.state)  # (B, 2, 4, 4), (B, 2) at t and t + dt
+            T_c0_w = b.T_cam_from_world_inputs[:, 0].float()
+            T_c0_ee, opening = T_c0_w @ T_w_ee[:, 0], open_both[:, 0]
+            motion = ee_motion_in_cam0(T_c0_w, T_w_ee[:, 0], T_w_ee[:, 1])
             for k, v in (("tokens", hooks[-1]), ("T_c0_ee", T_c0_ee), ("opening", opening), ("T_motion", motion),
                          ("change", open_both[:, 1] - open_both[:, 0])):  # fmt: skip
                 out[k].append(v)
@@ -77,8 +79,8 @@ def token_loss(model: GaussianActionField, data: dict[str, torch.Tensor], idx: t
         opening_change=data["change"][idx],
     )  # fmt: skip
     terms = gripper_token_losses(motion, change, torch.ones(n, 1), targets)
-    moved = (motion[:, :3, :3] @ origin[..., None])[..., 0] + motion[:, :3, 3]
-    true = (data["T_motion"][idx][:, :3, :3] @ origin[..., None])[..., 0] + data["T_motion"][idx][:, :3, 3]
+    moved = transform_points(motion, origin[:, None])[:, 0]
+    true = transform_points(data["T_motion"][idx], origin[:, None])[:, 0]
     opening_error = (change - data["change"][idx]).abs()
     return terms["gripper_token"], (moved - true).norm(dim=-1), (true - origin).norm(dim=-1), opening_error
 

@@ -26,7 +26,7 @@ from gafdata.errors import GafDataError
 from gafmodel.config import GafModelConfig
 from gafmodel.distributed import from_rank0
 from gafmodel.geometry import invert_transform, matrix_to_pose, pose_to_matrix
-from gafmodel.gripper import render_gripper
+from gafmodel.gripper import render_gripper_in_views
 from gafmodel.init_action import init_action, predicted_opening
 from gafmodel.motion_supervision import ee_from_state
 from gafmodel.refiner.diffusion import (
@@ -37,7 +37,7 @@ from gafmodel.refiner.diffusion import (
     absolute_from_relative,
     relative_from_absolute,
 )
-from gafmodel.world_model import GaussianActionField, ee_in_cam0, split_pair
+from gafmodel.world_model import GaussianActionField, split_pair
 
 from .configuration_gaf import CALIBRATION_KEY, IMAGE_PREFIX, STATE_KEY, GafConfig
 
@@ -401,26 +401,19 @@ class GafPolicy(PreTrainedPolicy):
     def _gaussians(self, batch: dict[str, Tensor]) -> tuple[Any, Tensor, Tensor, Tensor, Any]:
         """GAF on the world-model cameras: Gaussians, their K, T_cam_from_world, images and, with
         ``gripper_token=images+state``, the gripper mesh rendered at the current state into those views
-        (:func:`gafmodel.gripper.render_gripper`; its mask replaces the learned gripper weight, and
-        :meth:`_init_action` reuses it), else None."""
+        (``guidance_mesh``, the mesh GAF's gripper terms were trained with; its mask replaces the learned
+        gripper weight, and :meth:`_init_action` reuses it), else None."""
         assert self.gaf is not None
         images, K, T = self._camera_tensors(batch, list(self.config.world_model_cameras))
         if not self.gaf.needs_state:
             return self.gaf(images, K), K, T, images, None
         state = batch[STATE_KEY]
         state = state[:, 0] if state.dim() == 3 else state
-        T_cam0_from_ee, opening = ee_in_cam0(T[:, 0], state)
-        gripper = self._render_gripper(K, T, self._ee(state)[0], opening, images.shape[-1], images.shape[-2])
+        T_world_from_ee, opening = self._ee(state)
+        H, W = images.shape[-2:]
+        gripper = render_gripper_in_views(K, T, T_world_from_ee, opening, W, H, self.config.guidance_mesh)
+        T_cam0_from_ee = T[:, 0].float() @ T_world_from_ee
         return self.gaf(images, K, T_cam0_from_ee, opening, gripper.mask), K, T, images, gripper
-
-    def _render_gripper(
-        self, K: Tensor, T: Tensor, T_world_from_ee: Tensor, opening: Tensor, width: int, height: int
-    ) -> Any:
-        """The gripper mesh (``guidance_mesh``, the one GAF's gripper terms were trained with) at the
-        poses ``T_world_from_ee (B, 4, 4)`` in the views ``K (B, V, 3, 3)``, ``T (B, V, 4, 4)``."""
-        with torch.no_grad():
-            T_cam_from_ee = T.float() @ T_world_from_ee.float()[:, None]
-            return render_gripper(T_cam_from_ee, K.float(), width, height, opening, self.config.guidance_mesh)
 
     def _gaf_renders(self, batch: dict[str, Tensor], inp: RefinerInputs, gauss: Any = None) -> Tensor:
         """The guidance's GAF channel, ``(B, C, 3, H, W)``: GAF's scene rendered into each guidance camera,
@@ -452,7 +445,9 @@ class GafPolicy(PreTrainedPolicy):
         gripper is not seen. ``gripper``: the mesh at the current pose in these views, when
         :meth:`_gaussians` already rendered it."""
         B = K.shape[0]
-        r = gripper if gripper is not None else self._render_gripper(K, T, T_world_from_ee, opening, g.width, g.height)
+        r = gripper
+        if r is None:
+            r = render_gripper_in_views(K, T, T_world_from_ee, opening, g.width, g.height, self.config.guidance_mesh)
         mask = r.mask
         steps = self.config.dt_frames
         out = T_world_from_ee[:, None].expand(B, steps, 4, 4).clone()
