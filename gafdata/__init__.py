@@ -1,4 +1,5 @@
-"""gafdata: the frame-pair dataset format of GAF (a LeRobotDataset v3 profile), its writer, reader and CLI.
+"""gafdata: the frame-pair dataset format of GAF (a LeRobotDataset v3 profile): profile, writer, reader, pairs,
+validate, geometry and errors. The format only; the command line and the Hub client live in :mod:`gaf`.
 
 Heavy members (``FramePairs`` needs torch) are imported lazily.
 """

@@ -1,17 +1,20 @@
-"""Camera calibration in the gaf profile: the one owner of its layout, of K under resizing and of
-the distortion models (``docs/format.md``).
+"""Camera calibration and distortion in the gaf profile: the implementation behind
+:mod:`gafdata.profile`, which owns the contract and re-exports every name here (import them from there).
 
-- Layout: ``observation.calibration`` holds, for each camera in ``meta/gaf.json`` order, the row-major
-  ``K`` (9 values, pixels) then the row-major ``T_cam_from_world`` (16 values, metres; OpenCV camera
-  axes, ``p_cam = T_cam_from_world @ p_world``), named ``<cam>.K00 .. <cam>.K22, <cam>.T00 .. <cam>.T33``.
-  :func:`pack_calibration` and :func:`unpack_calibration` write and read it by position,
-  :func:`calibration_layout` finds a camera's elements by name.
+- Layout: ``observation.calibration`` holds, for each camera in ``meta/gaf.json`` order, the blocks of
+  :data:`CALIBRATION_BLOCKS`: the row-major ``K`` (9 values, pixels) then the row-major
+  ``T_cam_from_world`` (16 values, metres; OpenCV camera axes, ``p_cam = T_cam_from_world @ p_world``),
+  named ``<cam>.K00 .. <cam>.K22, <cam>.T00 .. <cam>.T33`` (:func:`calibration_names`). Every function
+  below derives its positions from that one description: :func:`pack_calibration` and
+  :func:`unpack_calibration` write and read the stored order, :func:`calibration_layout` and
+  :func:`unpack_calibration_by_name` find a camera's elements by name (a policy's batch).
 - Resizing: pixel centres sit at integer coordinates, so a pixel ``u`` of an image scaled by ``s``
   lands at ``u' = (u + 0.5) * s - 0.5`` (:func:`resize_K`).
 - Distortion: the OpenCV / ROS ``CameraInfo`` models in :data:`DISTORTION_MODELS`, with the number of
   coefficients each takes.
 
-This module needs only numpy; :func:`unpack_calibration` and :func:`resize_K` also take torch tensors.
+This module needs only numpy; :func:`unpack_calibration`, :func:`unpack_calibration_by_name` and
+:func:`resize_K` also take torch tensors (same results, tested in ``tests/test_geometry_twins.py``).
 """
 
 from __future__ import annotations
@@ -23,9 +26,13 @@ import numpy as np
 
 from gafdata.errors import GafDataError, ProfileError
 
-#: Per camera: 9 values of K (row-major) then 16 of T_cam_from_world (row-major).
-CALIB_PER_CAMERA = 25
-K_VALUES = 9
+#: One camera's block of ``observation.calibration``, in order: (element prefix, matrix side). ``K`` is
+#: the 3x3 pixel intrinsics, ``T`` the 4x4 ``T_cam_from_world``; both row-major.
+CALIBRATION_BLOCKS: tuple[tuple[str, int], ...] = (("K", 3), ("T", 4))
+#: Values of ``K`` per camera (the first block).
+K_VALUES = CALIBRATION_BLOCKS[0][1] ** 2
+#: Values per camera: 9 of ``K`` then 16 of ``T_cam_from_world``.
+CALIB_PER_CAMERA = sum(side * side for _, side in CALIBRATION_BLOCKS)
 
 #: Distortion models and their coefficient counts (OpenCV order): ``none`` (pinhole, no coefficients),
 #: ``plumb_bob`` (k1, k2, p1, p2, k3), ``rational_polynomial`` (k1, k2, p1, p2, k3, k4, k5, k6),
@@ -33,13 +40,14 @@ K_VALUES = 9
 DISTORTION_MODELS: dict[str, int] = {"none": 0, "plumb_bob": 5, "rational_polynomial": 8, "equidistant": 4}
 
 
+def camera_calibration_names(camera: str) -> list[str]:
+    """One camera's element names, in :data:`CALIBRATION_BLOCKS` order: ``<cam>.K00 .. <cam>.T33``."""
+    return [f"{camera}.{prefix}{r}{c}" for prefix, side in CALIBRATION_BLOCKS for r in range(side) for c in range(side)]
+
+
 def calibration_names(cameras: Sequence[str]) -> list[str]:
     """Element names of ``observation.calibration``: ``<cam>.K00 .. <cam>.K22, <cam>.T00 .. <cam>.T33``."""
-    names: list[str] = []
-    for cam in cameras:
-        names += [f"{cam}.K{r}{c}" for r in range(3) for c in range(3)]
-        names += [f"{cam}.T{r}{c}" for r in range(4) for c in range(4)]
-    return names
+    return [name for cam in cameras for name in camera_calibration_names(cam)]
 
 
 def calibration_layout(names: Sequence[str]) -> dict[str, tuple[list[int], list[int]]]:
@@ -47,33 +55,34 @@ def calibration_layout(names: Sequence[str]) -> dict[str, tuple[list[int], list[
     vector whose elements are called ``names`` (``observation.calibration``'s feature names)."""
     out: dict[str, tuple[list[int], list[int]]] = {}
     idx = {n: i for i, n in enumerate(names)}
-    cams = [n[: -len(".K00")] for n in names if n.endswith(".K00")]
+    first = camera_calibration_names("")[0]  # ".K00": the element that starts a camera's block
+    cams = [n[: -len(first)] for n in names if n.endswith(first)]
     for cam in cams:
         try:
-            k = [idx[f"{cam}.K{r}{c}"] for r in range(3) for c in range(3)]
-            t = [idx[f"{cam}.T{r}{c}"] for r in range(4) for c in range(4)]
+            indices = [idx[n] for n in camera_calibration_names(cam)]
         except KeyError as e:
             raise GafDataError(
                 f"observation.calibration: camera {cam!r} lacks element {e.args[0]!r}; "
                 "re-convert the dataset with gafdata"
             ) from None
-        out[cam] = (k, t)
+        out[cam] = (indices[:K_VALUES], indices[K_VALUES:])
     return out
 
 
 def pack_calibration(K: Any, T_cam_from_world: Any) -> np.ndarray:
     """The calibration vector ``float32 (25 * C,)`` of ``K (C, 3, 3)`` (pixels) and
     ``T_cam_from_world (C, 4, 4)`` (array-likes, or sequences of per-camera matrices)."""
-    k = np.asarray(K, dtype=np.float64).reshape(-1, K_VALUES)
-    t = np.asarray(T_cam_from_world, dtype=np.float64).reshape(-1, CALIB_PER_CAMERA - K_VALUES)
-    if k.shape[0] != t.shape[0]:
-        raise GafDataError(f"calibration: {k.shape[0]} K matrices but {t.shape[0]} T_cam_from_world")
-    return np.concatenate([k, t], axis=1).astype(np.float32).reshape(-1)
+    blocks = [np.asarray(m, dtype=np.float64).reshape(-1, side * side)
+              for m, (_, side) in zip((K, T_cam_from_world), CALIBRATION_BLOCKS, strict=True)]  # fmt: skip
+    if blocks[0].shape[0] != blocks[1].shape[0]:
+        raise GafDataError(f"calibration: {blocks[0].shape[0]} K matrices but {blocks[1].shape[0]} T_cam_from_world")
+    return np.concatenate(blocks, axis=1).astype(np.float32).reshape(-1)
 
 
 def unpack_calibration[ArrayT](calibration: ArrayT, n_cameras: int) -> tuple[ArrayT, ArrayT]:
     """``K (..., C, 3, 3)`` and ``T_cam_from_world (..., C, 4, 4)`` of calibration vectors
-    ``(..., 25 * C)`` (numpy array or torch tensor; views where the input allows, same dtype)."""
+    ``(..., 25 * C)`` in the stored order (numpy array or torch tensor; views where the input allows,
+    same dtype)."""
     c: Any = calibration
     if c.shape[-1] != CALIB_PER_CAMERA * n_cameras:
         raise ProfileError(
@@ -82,7 +91,22 @@ def unpack_calibration[ArrayT](calibration: ArrayT, n_cameras: int) -> tuple[Arr
         )
     lead = tuple(c.shape[:-1])
     c = c.reshape(*lead, n_cameras, CALIB_PER_CAMERA)
-    return c[..., :K_VALUES].reshape(*lead, n_cameras, 3, 3), c[..., K_VALUES:].reshape(*lead, n_cameras, 4, 4)
+    out, start = [], 0
+    for _, side in CALIBRATION_BLOCKS:
+        out.append(c[..., start : start + side * side].reshape(*lead, n_cameras, side, side))
+        start += side * side
+    return out[0], out[1]
+
+
+def unpack_calibration_by_name[ArrayT](
+    calibration: ArrayT, layout: dict[str, tuple[list[int], list[int]]], cameras: Sequence[str]
+) -> tuple[ArrayT, ArrayT]:
+    """``K (..., C, 3, 3)`` and ``T_cam_from_world (..., C, 4, 4)`` of ``cameras`` (in that order),
+    read from calibration vectors ``(..., V)`` by element name: ``layout`` is
+    :func:`calibration_layout` of the vector's names (numpy array or torch tensor, same dtype)."""
+    c: Any = calibration
+    picked = c[..., [i for cam in cameras for block in layout[cam] for i in block]]
+    return unpack_calibration(picked, len(cameras))
 
 
 def resize_K[ArrayT](K: ArrayT, in_hw: tuple[int, int], out_hw: tuple[int, int]) -> ArrayT:

@@ -7,8 +7,13 @@ Conventions (see ``docs/architecture.md``):
 - Quaternions are ``(x, y, z, w)``. ROS messages already use this order; PyBullet does too.
 - Everything here accepts a leading batch shape ``(...)`` and is vectorised.
 
-This module is the single place where other conventions (OpenGL view and projection matrices as
-PyBullet hands them out) are converted to ours.
+OpenGL view and projection matrices (as PyBullet hands them out) are converted to ours in one place,
+:mod:`gafsim.opengl`.
+
+:mod:`gafmodel.geometry` holds the torch twins (same names, same results within float precision,
+``tests/test_geometry_twins.py``). They differ on purpose in one place: a zero quaternion (norm below
+:data:`QUAT_EPS`) raises here, where it is a broken recording to report, and stays finite there, where a
+check would synchronise the device on every call of the model.
 """
 
 from __future__ import annotations
@@ -18,15 +23,18 @@ from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
 
-#: Maps OpenGL camera axes (x right, y up, z backward) to OpenCV axes (x right, y down, z forward).
-T_CV_FROM_GL = np.diag([1.0, -1.0, -1.0, 1.0])
+#: A quaternion of norm below this has no direction (both twins).
+QUAT_EPS = 1e-12
+#: Below this ``sin(theta)`` between two quaternions, :func:`quat_slerp` interpolates linearly (both twins).
+SLERP_EPS = 1e-8
 
 
 def normalize_quat(q_xyzw: ArrayLike) -> Array:
-    """Unit quaternion(s) ``(..., 4)`` x, y, z, w; raises ValueError on a zero quaternion."""
+    """Unit quaternion(s) ``(..., 4)`` x, y, z, w; raises ValueError on a zero quaternion (norm below
+    :data:`QUAT_EPS`; the torch twin returns it divided by ``QUAT_EPS`` instead)."""
     q = np.asarray(q_xyzw, dtype=np.float64)
     n = np.linalg.norm(q, axis=-1, keepdims=True)
-    if np.any(n < 1e-12):
+    if np.any(n < QUAT_EPS):
         raise ValueError("zero-length quaternion cannot be normalised")
     return q / n
 
@@ -100,7 +108,7 @@ def quat_slerp(q0_xyzw: ArrayLike, q1_xyzw: ArrayLike, fraction: ArrayLike) -> A
     dot = np.clip(np.abs(dot), -1.0, 1.0)
     theta = np.arccos(dot)
     sin_theta = np.sin(theta)
-    small = sin_theta < 1e-8
+    small = sin_theta < SLERP_EPS
     safe = np.where(small, 1.0, sin_theta)
     w0 = np.where(small, 1.0 - f, np.sin((1.0 - f) * theta) / safe)
     w1 = np.where(small, f, np.sin(f * theta) / safe)
@@ -192,71 +200,3 @@ def is_rigid(T: ArrayLike, atol: float = 1e-4) -> bool:
 def intrinsics(fx: float, fy: float, cx: float, cy: float, skew: float = 0.0) -> Array:
     """The 3x3 pixel intrinsics matrix ``[[fx, skew, cx], [0, fy, cy], [0, 0, 1]]``."""
     return np.array([[fx, skew, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-
-
-#: Pixel shift (du, dv) of PyBullet's TinyRenderer (``ER_TINY_RENDERER``) against OpenGL: it samples
-#: each pixel at its corner, so a point drawn by it lands 0.5 px right of and 0.5 px above where the
-#: OpenGL convention puts it (measured in tests/test_pybullet_cameras.py).
-TINY_RENDERER_PIXEL_SHIFT = (0.5, -0.5)
-
-
-def K_from_opengl_projection(P_gl: ArrayLike, width: int, height: int, renderer: str = "opengl") -> Array:
-    """Pixel intrinsics from a 4x4 OpenGL projection matrix (column-vector form, as a 4x4 array).
-
-    PyBullet returns ``computeProjectionMatrixFOV`` as 16 floats in column-major order:
-    ``np.asarray(P).reshape(4, 4).T`` gives the matrix expected here. The returned ``K`` places pixel
-    centres at integer coordinates with row 0 at the top of the image (OpenCV), matching images from
-    ``getCameraImage``. ``renderer="opengl"`` (``ER_BULLET_HARDWARE_OPENGL``) samples pixel centres;
-    ``renderer="tiny"`` (``ER_TINY_RENDERER``, the headless default) is shifted by
-    :data:`TINY_RENDERER_PIXEL_SHIFT`, which this adds to the principal point.
-    """
-    P = np.asarray(P_gl, dtype=np.float64)
-    fx = P[0, 0] * width / 2.0
-    fy = P[1, 1] * height / 2.0
-    # NDC x = P00 * x/(-z) + P02 (z negative in front), pixel u = (x_ndc + 1) * W/2 - 0.5.
-    cx = (1.0 - P[0, 2]) * width / 2.0 - 0.5
-    cy = (1.0 + P[1, 2]) * height / 2.0 - 0.5
-    if renderer == "tiny":
-        cx += TINY_RENDERER_PIXEL_SHIFT[0]
-        cy += TINY_RENDERER_PIXEL_SHIFT[1]
-    elif renderer != "opengl":
-        raise ValueError(f"renderer {renderer!r}: use 'opengl' or 'tiny'")
-    return intrinsics(fx, fy, cx, cy, skew=-P[0, 1] * width / 2.0)
-
-
-def T_cam_from_world_from_opengl_view(V_gl: ArrayLike) -> Array:
-    """``T_cam_from_world`` (OpenCV axes) from a 4x4 OpenGL view matrix (world to GL eye).
-
-    PyBullet returns ``computeViewMatrix`` as 16 floats in column-major order:
-    ``np.asarray(V).reshape(4, 4).T`` gives the matrix expected here.
-    """
-    return T_CV_FROM_GL @ np.asarray(V_gl, dtype=np.float64)
-
-
-def opengl_view_from_T_cam_from_world(T_cam_from_world: ArrayLike) -> Array:
-    """The inverse of :func:`T_cam_from_world_from_opengl_view`: a 4x4 OpenGL view matrix."""
-    return T_CV_FROM_GL @ np.asarray(T_cam_from_world, dtype=np.float64)
-
-
-def opengl_projection_from_K(K: ArrayLike, width: int, height: int, near: float, far: float,
-                             renderer: str = "opengl") -> Array:
-    """A 4x4 OpenGL projection matrix that renders with pixel intrinsics ``K`` (no skew).
-
-    ``renderer`` as in :func:`K_from_opengl_projection` (the inverse of it).
-    """
-    K = np.asarray(K, dtype=np.float64)
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    if renderer == "tiny":
-        cx -= TINY_RENDERER_PIXEL_SHIFT[0]
-        cy -= TINY_RENDERER_PIXEL_SHIFT[1]
-    elif renderer != "opengl":
-        raise ValueError(f"renderer {renderer!r}: use 'opengl' or 'tiny'")
-    P = np.zeros((4, 4))
-    P[0, 0] = 2 * fx / width
-    P[1, 1] = 2 * fy / height
-    P[0, 2] = 1.0 - 2 * (cx + 0.5) / width
-    P[1, 2] = 2 * (cy + 0.5) / height - 1.0
-    P[2, 2] = -(far + near) / (far - near)
-    P[2, 3] = -2 * far * near / (far - near)
-    P[3, 2] = -1.0
-    return P

@@ -1,7 +1,12 @@
-"""The gaf profile of a LeRobotDataset v3: feature keys, shapes and ``meta/gaf.json``.
+"""The gaf profile of a LeRobotDataset v3: the contract every layer imports from here.
 
-See ``docs/format.md`` for the human-readable specification. This module is its single source of
-truth in code: the writer, the reader and the validator all import these names.
+It owns the feature keys (:data:`IMAGE_KEY_PREFIX`, :data:`CALIBRATION_KEY`, :data:`STATE_KEY`,
+:data:`ACTION_KEY`, :data:`MASK_KEY_PREFIX`), the 8-d pose of ``observation.state`` and ``action``
+(:data:`POSE_NAMES` and the pose8 helpers), the calibration vector's layout with its pack / unpack by
+element names, ``K`` under resizing and the distortion models (those five are implemented in
+:mod:`gafdata.calibration` and re-exported here), and ``meta/gaf.json`` (:class:`GafMeta`). The writer,
+reader, validator, converters, the env and policy plugins import these names from this module;
+``docs/format.md`` is the human-readable specification.
 """
 
 from __future__ import annotations
@@ -9,15 +14,64 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
+
+import numpy as np
 
 from gafdata.calibration import (
     CALIB_PER_CAMERA,
+    CALIBRATION_BLOCKS,
     DISTORTION_MODELS,
+    K_VALUES,
+    calibration_layout,
     calibration_names,
+    camera_calibration_names,
     distortion_problems,
+    normalise_distortion,
+    pack_calibration,
+    resize_K,
+    unpack_calibration,
+    unpack_calibration_by_name,
 )
 from gafdata.errors import ProfileError
+from gafdata.geometry import matrix_to_pose, pose_to_matrix
+
+__all__ = [
+    "ACTION_KEY",
+    "CALIBRATION_BLOCKS",
+    "CALIBRATION_KEY",
+    "CALIB_PER_CAMERA",
+    "CAMERA_ROLES",
+    "DEFAULT_DT_FRAMES",
+    "DISTORTION_MODELS",
+    "GAF_META_FILE",
+    "IMAGE_KEY_PREFIX",
+    "K_VALUES",
+    "MASK_KEY_PREFIX",
+    "NO_GRIPPER_OPENING",
+    "POSE_DIM",
+    "POSE_NAMES",
+    "PROFILE_NAME",
+    "PROFILE_VERSION",
+    "PROFILE_VERSIONS",
+    "STATE_KEY",
+    "CameraSpec",
+    "GafMeta",
+    "calibration_layout",
+    "calibration_names",
+    "camera_calibration_names",
+    "distortion_problems",
+    "image_key",
+    "mask_key",
+    "normalise_distortion",
+    "pack_calibration",
+    "pose8_from_matrix",
+    "pose8_to_matrix",
+    "resize_K",
+    "split_pose8",
+    "unpack_calibration",
+    "unpack_calibration_by_name",
+]
 
 PROFILE_NAME = "gaf"
 #: 1.1 records each camera's distortion (``distortion_model``, ``distortion_coeffs``, ``undistorted``).
@@ -38,7 +92,6 @@ POSE_NAMES = ["x", "y", "z", "qx", "qy", "qz", "qw", "gripper"]
 #: The gripper element when a source has no gripper: 1.0, open (0.0 is closed), for every converter.
 NO_GRIPPER_OPENING = 1.0
 
-CameraRole = Literal["static", "wrist", "novel"]
 CAMERA_ROLES: tuple[str, ...] = ("static", "wrist", "novel")
 
 
@@ -52,7 +105,25 @@ def mask_key(camera: str) -> str:
     return MASK_KEY_PREFIX + camera
 
 
-__all__ = ["CALIB_PER_CAMERA", "DISTORTION_MODELS", "calibration_names"]  # owned by gafdata.calibration
+def split_pose8[ArrayT](pose8: ArrayT) -> tuple[ArrayT, ArrayT, ArrayT]:
+    """Position ``(..., 3)`` (m, world), quaternion ``(..., 4)`` x, y, z, w and opening ``(...)`` of
+    8-d poses ``(..., 8)`` (:data:`POSE_NAMES`; numpy array or torch tensor, views)."""
+    p: Any = pose8
+    return p[..., 0:3], p[..., 3:7], p[..., 7]
+
+
+def pose8_to_matrix(pose8: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``T_world_from_ee`` ``float64 (..., 4, 4)`` and opening ``(...)`` of 8-d poses ``(..., 8)``
+    (numpy; the torch twin is :func:`gafmodel.geometry.pose8_to_matrix`)."""
+    position, quat_xyzw, opening = split_pose8(np.asarray(pose8))
+    return pose_to_matrix(position, quat_xyzw), opening
+
+
+def pose8_from_matrix(T_world_from_ee: Any, opening: Any) -> np.ndarray:
+    """8-d poses ``float32 (..., 8)`` of ``T_world_from_ee (..., 4, 4)`` and openings ``(...)`` in
+    [0, 1] (quaternion with ``w >= 0``)."""
+    position, quat_xyzw = matrix_to_pose(T_world_from_ee)
+    return np.concatenate([position, quat_xyzw, np.asarray(opening)[..., None]], axis=-1).astype(np.float32)
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from gafdata.calibration import unpack_calibration
 from gafdata.errors import GafDataError, NotADatasetError, ProfileError, parse_problem
 from gafdata.profile import (
     ACTION_KEY,
@@ -28,6 +27,7 @@ from gafdata.profile import (
     GafMeta,
     image_key,
     mask_key,
+    unpack_calibration,
 )
 
 FRAME_COLUMNS = ("index", "episode_index", "frame_index", "timestamp")

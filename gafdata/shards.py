@@ -1,6 +1,6 @@
 """Shard datasets, one per recording (or episode group), merged into one published gaf dataset.
 
-The fan-out engines (:mod:`gafdata.ray_engine`) convert each :class:`Shard` into a dataset of its own with
+The fan-out engines (:mod:`gaf.ray_engine`) convert each :class:`Shard` into a dataset of its own with
 the converter of its kind, then :func:`merge_shards` joins them:
 
 1. :func:`check_shards` compares what each shard's ``meta/gaf.json`` and ``meta/info.json`` say against
@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -262,3 +263,22 @@ def aggregate_into(roots: Sequence[Path], dst: Path, repo_id: str, what: str) ->
             f"{what}: merging {len(roots)} shard datasets failed: "
             f"{full or f'{type(e).__name__}: {one_line(str(e))[:300]}'}; nothing was published"
         ) from e
+
+
+def shard_groups(indices: Sequence[int], parts: int) -> list[list[int]]:
+    """Split ``indices`` into at most ``parts`` runs that follow one another, as even as can be."""
+    n = len(indices)
+    k = max(1, min(parts, n))
+    size = math.ceil(n / k) if n else 0
+    return [list(indices[i : i + size]) for i in range(0, n, size)] if n else []
+
+
+def ranges_text(indices: Sequence[int]) -> str:
+    """``[0, 1, 2, 5, 7, 8]`` -> ``0-2,5,7-8`` (the ``--lerobot-episodes`` syntax)."""
+    parts: list[str] = []
+    for i in sorted(indices):
+        if parts and int(parts[-1].split("-")[-1]) == i - 1:
+            parts[-1] = f"{parts[-1].split('-')[0]}-{i}"
+        else:
+            parts.append(str(i))
+    return ",".join(parts)

@@ -24,6 +24,7 @@ from gafdata.profile import (
     ACTION_KEY,
     CALIB_PER_CAMERA,
     CALIBRATION_KEY,
+    IMAGE_KEY_PREFIX,
     POSE_DIM,
     PROFILE_VERSIONS,
     STATE_KEY,
@@ -83,7 +84,7 @@ def _check_meta(ds: GafDataset) -> list[str]:
                 f"{cam.width}x{cam.height} (expected [{cam.height}, {cam.width}, 3])"
             )
     extra = sorted(
-        k for k in feats if k.startswith("observation.images.") and k.split(".", 2)[2] not in names
+        k for k in feats if k.startswith(IMAGE_KEY_PREFIX) and k[len(IMAGE_KEY_PREFIX) :] not in names
     )
     if extra:
         problems.append(f"meta/gaf.json: image features {extra} are not in its cameras list")
@@ -106,7 +107,7 @@ def _check_meta(ds: GafDataset) -> list[str]:
             want = CALIB_PER_CAMERA * len(names)
             problems.append(
                 f"{CALIBRATION_KEY}: shape {list(calib.get('shape', ()))}, expected [{want}]"
-                f" (25 per camera for {len(names)} cameras)"
+                f" ({CALIB_PER_CAMERA} per camera for {len(names)} cameras)"
             )
         elif calib.get("names") != calibration_names(names):
             problems.append(
@@ -201,7 +202,7 @@ def _check_layout(root: Path, info: dict[str, Any]) -> list[str]:
     for rel, what in REQUIRED_META.items():
         if not (root / rel).is_file():
             problems.append(f"{rel}: missing ({what}); {_REDO}")
-    sample = {"video_key": "observation.images.cam", "chunk_index": 0, "file_index": 0}
+    sample = {"video_key": image_key("cam"), "chunk_index": 0, "file_index": 0}
     for key, (_, fields) in PATH_TEMPLATES.items():
         try:
             dataset_file(root, info, key, **{f: sample[f] for f in fields})

@@ -489,18 +489,10 @@ def dataset_class() -> Any:
     and ``resume`` are LeRobot's own (``encoder_threads`` becomes the codec threads per camera)."""
     global _DATASET_CLASS
     if _DATASET_CLASS is None:
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+        from gafdata.lerobot_internals import dataset_class_with_encoder
 
-        class GafLeRobotDataset(LeRobotDataset):
-            @staticmethod
-            def _build_streaming_encoder(
-                fps: int,
-                rgb_encoder: Any,
-                depth_encoder: Any,
-                encoder_queue_maxsize: int,
-                encoder_threads: int | None,
-            ) -> StreamEncoder:
-                return StreamEncoder(fps, rgb_encoder or encoder_config(), encoder_threads)
+        def make_encoder(fps: int, rgb_encoder: Any, encoder_threads: int | None) -> StreamEncoder:
+            return StreamEncoder(fps, rgb_encoder or encoder_config(), encoder_threads)
 
-        _DATASET_CLASS = GafLeRobotDataset
+        _DATASET_CLASS = dataset_class_with_encoder(make_encoder)
     return _DATASET_CLASS

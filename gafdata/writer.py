@@ -29,12 +29,13 @@ from typing import Any
 
 import numpy as np
 
-from gafdata.calibration import CALIB_PER_CAMERA, pack_calibration
 from gafdata.disk import check_free_space, check_writable, space_note
 from gafdata.errors import ConversionError, GafDataError, one_line
 from gafdata.geometry import is_rigid
+from gafdata.lerobot_internals import skip_embed_images
 from gafdata.profile import (
     ACTION_KEY,
+    CALIB_PER_CAMERA,
     CALIBRATION_KEY,
     DEFAULT_DT_FRAMES,
     POSE_DIM,
@@ -45,6 +46,9 @@ from gafdata.profile import (
     calibration_names,
     image_key,
     mask_key,
+    pack_calibration,
+    split_pose8,
+    unpack_calibration,
 )
 from gafdata.video import DEFAULT_VCODEC, EncodedFrame, normalise_vcodec, record_copied_streams
 
@@ -267,34 +271,6 @@ def _quiet_encoders() -> None:
         pass
 
 
-@contextlib.contextmanager
-def _embed_only_when_needed() -> Iterator[None]:
-    """Skip LeRobot's per-row embedding pass when no feature holds embeddable data.
-
-    LeRobot's ``DatasetWriter`` runs ``embed_images`` on every episode before writing its parquet rows:
-    a ``datasets`` map over the rows, one at a time, that embeds image bytes. With no image feature
-    (video cameras, no masks, no depth) every row comes back unchanged, and the pass still costs about
-    0.4 ms per frame (measured: saving a 600-frame, 3-camera video episode took 0.42 s with it and
-    0.17 s without). Inside this context, LeRobot's ``embed_images`` returns such an episode as it is,
-    and does its usual work whenever a feature needs embedding.
-    """
-    from datasets.features.features import require_storage_embed
-    from lerobot.datasets import dataset_writer
-
-    original = dataset_writer.embed_images
-
-    def embed_images(dataset: Any) -> Any:
-        if any(require_storage_embed(ft) for ft in dataset.features.values()):
-            return original(dataset)
-        return dataset
-
-    dataset_writer.embed_images = embed_images
-    try:
-        yield
-    finally:
-        dataset_writer.embed_images = original
-
-
 def _resume_problem(partial: Path, completed: Sequence[str]) -> str | None:
     """Why the partial folder cannot be continued as it is, or ``None`` when every episode it holds checks:
     ``meta/info.json``, the progress file, the episode and task tables and every data and video file the
@@ -368,6 +344,32 @@ def _hub_offline() -> Iterator[None]:
         constants.HF_HUB_OFFLINE = before
 
 
+def _dataset_setup(video: bool, vcodec: str, encoder_threads: int | None, n_cameras: int) -> tuple[Any, Any, int]:
+    """LeRobot's dataset class with gaf's encoder, the ``RGBEncoderConfig`` (``None`` for images) and the
+    codec threads per camera; quiets the encoders' logs."""
+    # Imported here: LeRobot (and torch behind it) is heavy and not needed to build features.
+    from gafdata.video import dataset_class, encoder_config, encoder_threads_for
+
+    dataset = dataset_class()
+    rgb_encoder = encoder_config(vcodec) if video else None
+    threads = encoder_threads if encoder_threads is not None else encoder_threads_for(n_cameras)
+    _quiet_encoders()
+    return dataset, rgb_encoder, threads
+
+
+def _resume_dataset(dataset_class: Any, repo: str, partial: Path, rgb_encoder: Any, threads: int) -> Any:
+    """``LeRobotDataset.resume`` of the kept partial folder, offline: everything is local, so LeRobot
+    must never look the repo id up on the Hub."""
+    with _hub_offline():
+        return dataset_class.resume(
+            repo,
+            root=partial,
+            streaming_encoding=True,
+            rgb_encoder=rgb_encoder,
+            encoder_threads=threads,
+        )
+
+
 def _create_dataset(dataset_class: Any, out: Path, space_needed: int | None, **kwargs: Any) -> Any:
     """``LeRobotDataset.create(**kwargs)``; a failure to write its first files (a full disk) removes the
     partial folder and is one line naming the disk."""
@@ -382,6 +384,90 @@ def _create_dataset(dataset_class: Any, out: Path, space_needed: int | None, **k
             f"{out}: starting the dataset failed: "
             + (f"{full}; {note + '; ' if note else ''}free some space and rerun" if full else one_line(str(e)))
         ) from e
+
+
+def _checked_pose8(key: str, value: np.ndarray) -> np.ndarray:
+    """``observation.state`` or ``action`` of one frame as ``float32 (8,)``, its quaternion normalised;
+    refuses non-finite values and a quaternion whose norm is more than 1e-3 off 1."""
+    v = np.asarray(value, dtype=np.float32).reshape(-1)
+    if v.shape != (POSE_DIM,) or not np.all(np.isfinite(v)):
+        raise ConversionError(f"{key}: expected 8 finite values (x y z qx qy qz qw gripper), got {v}")
+    _, q, _ = split_pose8(v)
+    n = float(np.linalg.norm(q))
+    if abs(n - 1.0) > 1e-3:
+        raise ConversionError(f"{key}: quaternion {q.tolist()} is not unit (norm {n:.4f})")
+    q /= n
+    return v
+
+
+def _check_request(
+    out: Path,
+    fps: int,
+    dt_frames: int,
+    cameras: Sequence[CameraSpec],
+    video: bool,
+    vcodec: str,
+    overwrite: bool,
+    space_needed: int | None,
+) -> str:
+    """Refuse a conversion :meth:`FramePairWriter.create` cannot start (one line naming the setting);
+    returns the normalised ``vcodec``."""
+    if int(fps) != fps or fps <= 0:
+        raise GafDataError(f"fps {fps!r}: must be a positive whole number (resample the recording first)")
+    if dt_frames < 1:
+        raise GafDataError(f"dt_frames {dt_frames}: must be at least 1")
+    names = [c.name for c in cameras]
+    if not cameras or len(set(names)) != len(names):
+        raise GafDataError(f"cameras {names}: need at least one camera and unique names")
+    bad_distortion = [p for c in cameras for p in c.distortion_problems()]
+    if bad_distortion:
+        raise GafDataError(bad_distortion[0])
+    check_output(out, (), overwrite)
+    if space_needed:
+        storage = f"{normalise_vcodec(vcodec)} video" if video else "lossless PNG images"
+        check_free_space(out, space_needed, storage)
+    vcodec = normalise_vcodec(vcodec)
+    if video:
+        odd = [f"{c.name} ({c.width}x{c.height})" for c in cameras if c.width % 2 or c.height % 2]
+        if odd:
+            raise GafDataError(
+                f"cameras {', '.join(odd)}: video needs an even width and height; resize them or store images"
+            )
+    return vcodec
+
+
+def _resumable_progress(partial: Path) -> dict[str, Any] | None:
+    """The progress record of the kept partial folder when it can be continued as it is, else ``None``
+    (no folder, or a folder :func:`_resume_problem` refuses: logged, the conversion starts over)."""
+    if not (partial.is_dir() and (partial / "meta" / "info.json").is_file()):
+        return None
+    try:
+        progress = json.loads((partial / PROGRESS_FILE).read_text())
+    except (OSError, ValueError):
+        progress = {}
+    problem = _resume_problem(partial, progress.get("completed_sources", []))
+    if problem:
+        log.warning("%s: cannot be resumed as it is (%s); converting every episode again", partial, problem)
+        return None
+    return progress
+
+
+def _check_same_settings(partial: Path, progress: Mapping[str, Any], meta: GafMeta, vcodec: str | None) -> None:
+    """Refuse to resume a partial conversion written with other settings than ``meta`` and ``vcodec``
+    (``None``: lossless images)."""
+    old = progress.get("gaf_meta")
+    if old is not None and GafMeta.from_json(old).to_json() != meta.to_json():
+        raise GafDataError(
+            f"{partial}: the interrupted conversion used other settings (cameras, dt_frames, "
+            "source); rerun without --resume to start over"
+        )
+    had = progress.get("vcodec", vcodec)
+    if had != vcodec:
+        stored = f"{had} video" if had else "lossless images"
+        raise GafDataError(
+            f"{partial}: the interrupted conversion stores {stored}; rerun with the same storage "
+            f"({f'--vcodec {had}' if had else '--images'}) or without --resume"
+        )
 
 
 class FramePairWriter:
@@ -451,84 +537,19 @@ class FramePairWriter:
         conversion is refused at once when the disk clearly lacks it, and a full-disk error quotes it.
         """
         out = Path(out)
-        if int(fps) != fps or fps <= 0:
-            raise GafDataError(f"fps {fps!r}: must be a positive whole number (resample the recording first)")
-        if dt_frames < 1:
-            raise GafDataError(f"dt_frames {dt_frames}: must be at least 1")
-        names = [c.name for c in cameras]
-        if not cameras or len(set(names)) != len(names):
-            raise GafDataError(f"cameras {names}: need at least one camera and unique names")
-        bad_distortion = [p for c in cameras for p in c.distortion_problems()]
-        if bad_distortion:
-            raise GafDataError(bad_distortion[0])
-        check_output(out, (), overwrite)
-        if space_needed:
-            storage = f"{normalise_vcodec(vcodec)} video" if video else "lossless PNG images"
-            check_free_space(out, space_needed, storage)
-        meta = GafMeta(
-            cameras=list(cameras),
-            dt_frames=int(dt_frames),
-            world_frame=world_frame,
-            ee_frame=ee_frame,
-            source=dict(source or {}),
-            has_masks=bool(masks),
-        )
+        vcodec = _check_request(out, fps, dt_frames, cameras, video, vcodec, overwrite, space_needed)
+        meta = GafMeta(list(cameras), int(dt_frames), world_frame, ee_frame, dict(source or {}), has_masks=bool(masks))
         partial = partial_path(out)
         repo = repo_id or f"gaf/{out.name}"
-        vcodec = normalise_vcodec(vcodec)
-        if video:
-            odd = [f"{c.name} ({c.width}x{c.height})" for c in cameras if c.width % 2 or c.height % 2]
-            if odd:
-                raise GafDataError(
-                    f"cameras {', '.join(odd)}: video needs an even width and height; resize them or store images"
-                )
-        # Imported here: LeRobot (and torch behind it) is heavy and not needed to build features.
-        from gafdata.video import dataset_class, encoder_config, encoder_threads_for
-
-        LeRobotDataset = dataset_class()
-        rgb_encoder = encoder_config(vcodec) if video else None
-        threads = encoder_threads if encoder_threads is not None else encoder_threads_for(len(cameras))
-
-        _quiet_encoders()
-
+        LeRobotDataset, rgb_encoder, threads = _dataset_setup(video, vcodec, encoder_threads, len(cameras))
         completed: list[str] = []
         copied_before: set[str] | None = None
-        progress: dict[str, Any] = {}
-        usable = resume and partial.is_dir() and (partial / "meta" / "info.json").is_file()
-        if usable:
-            try:
-                progress = json.loads((partial / PROGRESS_FILE).read_text())
-            except (OSError, ValueError):
-                progress = {}
-            problem = _resume_problem(partial, progress.get("completed_sources", []))
-            if problem:
-                log.warning("%s: cannot be resumed as it is (%s); converting every episode again", partial, problem)
-                usable = False
-        if usable:
-            old = progress.get("gaf_meta")
-            if old is not None and GafMeta.from_json(old).to_json() != meta.to_json():
-                raise GafDataError(
-                    f"{partial}: the interrupted conversion used other settings (cameras, dt_frames, "
-                    "source); rerun without --resume to start over"
-                )
-            want = vcodec if video else None
-            had = progress.get("vcodec", want)
-            if had != want:
-                stored = f"{had} video" if had else "lossless images"
-                raise GafDataError(
-                    f"{partial}: the interrupted conversion stores {stored}; rerun with the same storage "
-                    f"({f'--vcodec {had}' if had else '--images'}) or without --resume"
-                )
+        progress = _resumable_progress(partial) if resume else None
+        if progress is not None:
+            _check_same_settings(partial, progress, meta, vcodec if video else None)
             completed = list(progress.get("completed_sources", []))
             copied_before = set(progress.get("copied", []))
-            with _hub_offline():  # everything is local: LeRobot must never look the repo id up on the Hub
-                ds = LeRobotDataset.resume(
-                    repo,
-                    root=partial,
-                    streaming_encoding=True,
-                    rgb_encoder=rgb_encoder,
-                    encoder_threads=threads,
-                )
+            ds = _resume_dataset(LeRobotDataset, repo, partial, rgb_encoder, threads)
             log.info("resuming %s: %d episodes already converted", partial, len(completed))
         else:
             if partial.exists() or partial.is_symlink():
@@ -586,66 +607,81 @@ class FramePairWriter:
         ks: list[np.ndarray] = []
         ts: list[np.ndarray] = []
         for cam in self._cams:
-            name = cam.name
-            if name not in images or name not in K or name not in T_cam_from_world:
-                raise ConversionError(f"frame {self._frames_in_episode}: camera {name!r} lacks an image, K or T")
-            img = np.asanyarray(images[name])
-            if isinstance(img, EncodedFrame):
-                if self.vcodec is None:  # lossless images: store the pixels
-                    img = img.decode()
-                else:  # muxed as recorded (gafdata.video)
-                    self._copied.add(name)
-            before = self._copied_before
-            if before is not None and self.vcodec is not None and (name in before) != isinstance(img, EncodedFrame):
-                raise ConversionError(
-                    f"camera {name!r}: the interrupted conversion stored its frames "
-                    f"{'as recorded JPEG' if name in before else 'as encoded video'}; "
-                    "rerun with the same --vcodec or without --resume"
-                )
-            if img.dtype != np.uint8 or img.shape != (cam.height, cam.width, 3):
-                raise ConversionError(
-                    f"camera {name!r}: image is {img.dtype} {img.shape}, expected uint8 {(cam.height, cam.width, 3)}"
-                )
-            k = np.asarray(K[name], dtype=np.float64)
-            t = np.asarray(T_cam_from_world[name], dtype=np.float64)
-            if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
-                raise ConversionError(f"camera {name!r}: K must be a finite 3x3 with positive focal lengths")
-            if t.shape != (4, 4):
-                raise ConversionError(f"camera {name!r}: T_cam_from_world is not a rigid 4x4 transform")
-            frame[image_key(name)] = img
+            img, k, t = self._camera_frame(cam, images, K, T_cam_from_world)
+            frame[image_key(cam.name)] = img
             ks.append(k)
             ts.append(t)
-        calib = pack_calibration(ks, ts).reshape(len(self._cams), CALIB_PER_CAMERA)
-        # One batched rigidity check for all cameras (a third of the per-frame cost of checking each).
-        if not is_rigid(calib[:, 9:].reshape(-1, 4, 4).astype(np.float64), atol=1e-3):
-            bad = next(c.name for i, c in enumerate(self._cams) if not is_rigid(calib[i, 9:].reshape(4, 4), 1e-3))
-            raise ConversionError(f"camera {bad!r}: T_cam_from_world is not a rigid 4x4 transform")
-        frame[CALIBRATION_KEY] = calib.reshape(-1)
+        frame[CALIBRATION_KEY] = self._checked_calibration(ks, ts)
         for key, value in ((STATE_KEY, state), (ACTION_KEY, action)):
-            v = np.asarray(value, dtype=np.float32).reshape(-1)
-            if v.shape != (POSE_DIM,) or not np.all(np.isfinite(v)):
-                raise ConversionError(f"{key}: expected 8 finite values (x y z qx qy qz qw gripper), got {v}")
-            q = v[3:7]
-            n = float(np.linalg.norm(q))
-            if abs(n - 1.0) > 1e-3:
-                raise ConversionError(f"{key}: quaternion {q.tolist()} is not unit (norm {n:.4f})")
-            v[3:7] = q / n
-            frame[key] = v
+            frame[key] = _checked_pose8(key, value)
         if self.meta.has_masks:
-            if masks is None:
-                raise ConversionError("this dataset stores gripper masks: pass masks= for every frame")
-            for cam in self._cams:
-                m = np.asarray(masks[cam.name])
-                if m.shape != (cam.height, cam.width):
-                    raise ConversionError(f"camera {cam.name!r}: mask is {m.shape}, expected {(cam.height, cam.width)}")
-                # LeRobot's image pipeline is RGB-only: the mask is stored as 0/255 in all 3 channels.
-                frame[mask_key(cam.name)] = np.repeat((m.astype(bool).astype(np.uint8) * 255)[..., None], 3, -1)
+            frame.update(self._mask_images(masks))
         for key, value in (extra or {}).items():
             frame[key] = value
         with self._blame_disk("writing a frame"):
             self._ds.add_frame(frame)
             self._raise_image_errors()
         self._frames_in_episode += 1
+
+    def _camera_frame(
+        self,
+        cam: CameraSpec,
+        images: Mapping[str, np.ndarray],
+        K: Mapping[str, np.ndarray],
+        T_cam_from_world: Mapping[str, np.ndarray],
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One camera's checked image (or :class:`EncodedFrame`), ``K (3, 3)`` and ``T_cam_from_world
+        (4, 4)`` float64 of a frame given to :meth:`add_frame`."""
+        name = cam.name
+        if name not in images or name not in K or name not in T_cam_from_world:
+            raise ConversionError(f"frame {self._frames_in_episode}: camera {name!r} lacks an image, K or T")
+        img = np.asanyarray(images[name])
+        if isinstance(img, EncodedFrame):
+            if self.vcodec is None:  # lossless images: store the pixels
+                img = img.decode()
+            else:  # muxed as recorded (gafdata.video)
+                self._copied.add(name)
+        before = self._copied_before
+        if before is not None and self.vcodec is not None and (name in before) != isinstance(img, EncodedFrame):
+            raise ConversionError(
+                f"camera {name!r}: the interrupted conversion stored its frames "
+                f"{'as recorded JPEG' if name in before else 'as encoded video'}; "
+                "rerun with the same --vcodec or without --resume"
+            )
+        if img.dtype != np.uint8 or img.shape != (cam.height, cam.width, 3):
+            raise ConversionError(
+                f"camera {name!r}: image is {img.dtype} {img.shape}, expected uint8 {(cam.height, cam.width, 3)}"
+            )
+        k = np.asarray(K[name], dtype=np.float64)
+        t = np.asarray(T_cam_from_world[name], dtype=np.float64)
+        if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
+            raise ConversionError(f"camera {name!r}: K must be a finite 3x3 with positive focal lengths")
+        if t.shape != (4, 4):
+            raise ConversionError(f"camera {name!r}: T_cam_from_world is not a rigid 4x4 transform")
+        return img, k, t
+
+    def _checked_calibration(self, ks: list[np.ndarray], ts: list[np.ndarray]) -> np.ndarray:
+        """The frame's ``observation.calibration`` ``float32 (25 * C,)``; every ``T_cam_from_world`` rigid."""
+        calib = pack_calibration(ks, ts)
+        _, T = unpack_calibration(calib, len(self._cams))
+        # One batched rigidity check for all cameras (a third of the per-frame cost of checking each).
+        if not is_rigid(T.astype(np.float64), atol=1e-3):
+            bad = next(c.name for i, c in enumerate(self._cams) if not is_rigid(T[i], 1e-3))
+            raise ConversionError(f"camera {bad!r}: T_cam_from_world is not a rigid 4x4 transform")
+        return calib
+
+    def _mask_images(self, masks: Mapping[str, np.ndarray] | None) -> dict[str, np.ndarray]:
+        """The frame's mask features: per camera ``uint8 (H, W, 3)``, 0 or 255 in all three channels."""
+        if masks is None:
+            raise ConversionError("this dataset stores gripper masks: pass masks= for every frame")
+        out: dict[str, np.ndarray] = {}
+        for cam in self._cams:
+            m = np.asarray(masks[cam.name])
+            if m.shape != (cam.height, cam.width):
+                raise ConversionError(f"camera {cam.name!r}: mask is {m.shape}, expected {(cam.height, cam.width)}")
+            # LeRobot's image pipeline is RGB-only: the mask is stored as 0/255 in all 3 channels.
+            out[mask_key(cam.name)] = np.repeat((m.astype(bool).astype(np.uint8) * 255)[..., None], 3, -1)
+        return out
 
     def _raise_image_errors(self) -> None:
         """Raise the first image write LeRobot failed (it only logs them), naming the file and the cause."""
@@ -693,7 +729,7 @@ class FramePairWriter:
         """
         if self._frames_in_episode == 0:
             raise ConversionError("save_episode: the episode has no frames")
-        with self._blame_disk("saving an episode"), _embed_only_when_needed():
+        with self._blame_disk("saving an episode"), skip_embed_images():
             self._ds.save_episode()
             self._raise_image_errors()
         self.episodes_written += 1

@@ -124,6 +124,7 @@ class DecoderBlock(nn.Module):
 
     def __init__(self, dim: int, heads: int, mlp_ratio: float, rope: RoPE2D) -> None:
         super().__init__()
+        # Same first layers as EncoderBlock on purpose: CroCo's names; this creation order fixes the init.
         self.norm1 = nn.LayerNorm(dim, eps=1e-6)
         self.attn = Attention(dim, heads, rope)
         self.norm2 = nn.LayerNorm(dim, eps=1e-6)

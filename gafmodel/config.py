@@ -19,6 +19,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+GRIPPER_TOKENS = ("off", "images", "images+state")
+"""Choices of :attr:`GafModelConfig.gripper_token`."""
+
 
 @dataclass
 class GafModelConfig:
@@ -82,6 +85,7 @@ class GafModelConfig:
             ``opening``).
     """
 
+    # Plain config fields: same-shape rows as the other config dataclasses, not copied logic.
     patch_size: int = 16
     enc_depth: int = 4
     enc_dim: int = 192
@@ -144,7 +148,7 @@ class GafModelConfig:
         unknown = sorted(set(self.image_skip_heads) - {"centres", "motion", "params"})
         if unknown:
             raise ValueError(f"image_skip_heads: unknown heads {unknown}; use centres, motion, params")
-        if self.gripper_token not in ("off", "images", "images+state"):
+        if self.gripper_token not in GRIPPER_TOKENS:
             raise ValueError(f"gripper_token must be 'off', 'images' or 'images+state', got {self.gripper_token!r}")
 
     @property

@@ -1,16 +1,15 @@
 """Evaluate a GAF world model: held-out pair metrics and pictures of rendered vs target views.
 
-Used by ``scripts/eval_world_model.py``, ``scripts/overfit_world_model.py``, ``gafdata demo`` and
-``scripts/reproduce.py``. :func:`evaluate_checkpoint` and :func:`save_prediction_renders` take a GAF
-policy checkpoint (a ``pretrained_model`` folder written by ``lerobot-train --policy.type=gaf``) and a
-frame-pair dataset.
+Used by ``scripts/eval_world_model.py``, ``scripts/overfit_world_model.py`` and, given the world model
+of a policy checkpoint, by :mod:`gaf.evaluation` (``gafdata demo``, ``scripts/reproduce.py``). Everything
+here takes a model; loading one from a policy checkpoint is the application's (it needs the plugin).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -27,6 +26,9 @@ from gafmodel.world_model import (
     split_pair,
 )
 
+if TYPE_CHECKING:
+    from gafdata.pairs import FramePairs
+
 #: The simulator's background: renders composite over white like the targets.
 WHITE = torch.ones(3)
 
@@ -39,7 +41,7 @@ def as_float(sample: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 
 def ee_pose(state: torch.Tensor) -> torch.Tensor:
     """``T_world_from_ee (..., 4, 4)`` from the state's position (m) and quaternion x, y, z, w."""
-    return geo.pose_to_matrix(state[..., :3].double(), state[..., 3:7].double())
+    return geo.pose8_to_matrix(state.double())[0]
 
 
 @torch.no_grad()
@@ -152,43 +154,32 @@ def save_picture(path: str | Path, batch: PairBatch, rendered: torch.Tensor, ind
     return path
 
 
-def load_policy_world_model(checkpoint: str | Path) -> tuple[GaussianActionField, Any]:
-    """The world model and config of a GAF policy checkpoint (a ``pretrained_model`` folder or repo id)."""
-    from lerobot_policy_gaf.modeling_gaf import GafPolicy
-
-    policy = GafPolicy.from_pretrained(str(checkpoint))
-    if policy.gaf is None:
-        from gafdata.errors import GafDataError
-
-        raise GafDataError(f"{checkpoint}: this GAF checkpoint has no world model (use_world_model=false)")
-    policy.eval()
-    return policy.gaf, policy.config
-
-
-def _pair_subset(n_pairs: int, max_pairs: int | None) -> list[int]:
+def pair_subset(n_pairs: int, max_pairs: int | None) -> list[int]:
+    """Up to ``max_pairs`` pair indices spread evenly over ``range(n_pairs)`` (all of them when None)."""
     if max_pairs is None or n_pairs <= max_pairs:
         return list(range(n_pairs))
     return sorted({round(i) for i in np.linspace(0, n_pairs - 1, max_pairs)})
 
 
 @torch.no_grad()
-def evaluate_checkpoint(
-    checkpoint: str | Path, dataset: str | Path, max_pairs: int | None = 64, lpips: bool = True
+def evaluate_model(
+    model: GaussianActionField,
+    pairs: FramePairs,
+    input_cameras: Sequence[str] | None,
+    max_pairs: int | None = 64,
+    lpips: bool = True,
 ) -> dict[str, Any]:
-    """PSNR / SSIM / LPIPS of current and future views of a GAF checkpoint on the pairs of ``dataset``.
+    """PSNR / SSIM / LPIPS of current and future views of ``model`` on up to ``max_pairs`` of ``pairs``.
 
-    The inputs are the checkpoint's ``world_model_cameras`` at t; the targets every other camera of the
-    dataset at t and t + Δt. Returns ``{"current_psnr", "current_ssim", "current_lpips", "future_psnr",
-    ..., "pairs"}`` (LPIPS None when the VGG weights are not on disk).
+    The inputs are ``input_cameras`` at t; the targets every other camera of the dataset at t and t + Δt.
+    Returns ``{"current_psnr", "current_ssim", "current_lpips", "future_psnr", ..., "pairs"}`` (LPIPS None
+    when the VGG weights are not on disk).
     """
-    from gafdata.pairs import FramePairs
     from gafmodel.losses import load_lpips
 
-    model, cfg = load_policy_world_model(checkpoint)
-    pairs = FramePairs(dataset, dt_frames=cfg.dt_frames)
-    samples = [pairs[i] for i in _pair_subset(len(pairs), max_pairs)]
+    samples = [pairs[i] for i in pair_subset(len(pairs), max_pairs)]
     mean, _, _ = evaluate_pairs(
-        model, samples, pairs.cameras, load_lpips() if lpips else None, input_cameras=cfg.world_model_cameras
+        model, samples, pairs.cameras, load_lpips() if lpips else None, input_cameras=input_cameras
     )
     out: dict[str, Any] = {"pairs": len(samples)}
     for when, key in (("current", "now"), ("future", "future")):
@@ -199,20 +190,21 @@ def evaluate_checkpoint(
 
 
 @torch.no_grad()
-def save_prediction_renders(
-    checkpoint: str | Path, dataset: str | Path, out_dir: str | Path, n_pictures: int = 2
+def save_model_renders(
+    model: GaussianActionField,
+    pairs: FramePairs,
+    input_cameras: Sequence[str] | None,
+    out_dir: str | Path,
+    n_pictures: int = 2,
 ) -> tuple[list[Path], dict[str, Any]]:
-    """Pictures of rendered vs target views (current and future) for a few pairs, and their metrics."""
-    from gafdata.pairs import FramePairs
-
-    model, cfg = load_policy_world_model(checkpoint)
-    pairs = FramePairs(dataset, dt_frames=cfg.dt_frames)
-    idx = _pair_subset(len(pairs), n_pictures)
+    """Pictures of ``model``'s rendered vs target views (current and future) for ``n_pictures`` pairs
+    spread over ``pairs`` (inputs: ``input_cameras`` at t), and their PSNR / SSIM."""
+    idx = pair_subset(len(pairs), n_pictures)
     samples = [pairs[i] for i in idx]
-    mean, rows, _ = evaluate_pairs(model, samples, pairs.cameras, None, input_cameras=cfg.world_model_cameras)
+    mean, rows, _ = evaluate_pairs(model, samples, pairs.cameras, None, input_cameras=input_cameras)
     paths = []
     for s, row in zip(samples, rows, strict=True):
-        batch = split_pair(as_float(s), pairs.cameras, cfg.world_model_cameras)
+        batch = split_pair(as_float(s), pairs.cameras, input_cameras)
         rendered, _ = render_targets(model.predict(batch), batch, background=WHITE)
         name = f"episode{row['episode']:03d}_frame{row['frame']:04d}.png"
         paths.append(save_picture(Path(out_dir) / name, batch, rendered.clamp(0, 1)))

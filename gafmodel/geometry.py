@@ -3,6 +3,11 @@
 Conventions (``docs/architecture.md``): quaternions are ``(x, y, z, w)``; transforms are 4x4 and named
 ``T_<to>_from_<from>``; every function takes any leading batch shape ``(...)`` and is differentiable
 (except where a branch picks a formula, as in :func:`matrix_to_quat`). Dtype and device follow the input.
+
+The twins agree within float precision (``tests/test_geometry_twins.py``) and share the thresholds
+:data:`QUAT_EPS` and :data:`SLERP_EPS`, with one deliberate difference: a zero quaternion stays finite
+here (divided by ``QUAT_EPS``: a check would synchronise the device on every call), while the numpy twin
+raises, since there it is a broken recording to report.
 """
 
 from __future__ import annotations
@@ -10,12 +15,16 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from gafdata.geometry import QUAT_EPS, SLERP_EPS
+from gafdata.profile import split_pose8
 
-def normalize_quat(q_xyzw: Tensor, eps: float = 1e-12) -> Tensor:
+
+def normalize_quat(q_xyzw: Tensor, eps: float = QUAT_EPS) -> Tensor:
     """Unit quaternions ``(..., 4)`` x, y, z, w (a zero quaternion stays finite: divided by ``eps``)."""
     return q_xyzw / q_xyzw.norm(dim=-1, keepdim=True).clamp_min(eps)
 
 
+# Twin of gafdata.geometry.quat_to_matrix (numpy); tests/test_geometry_twins.py keeps them equal.
 def quat_to_matrix(q_xyzw: Tensor) -> Tensor:
     """Rotation matrices ``(..., 3, 3)`` from quaternions ``(..., 4)`` x, y, z, w (normalised first)."""
     x, y, z, w = normalize_quat(q_xyzw).unbind(-1)
@@ -61,6 +70,7 @@ def matrix_to_quat(R: Tensor) -> Tensor:
     return normalize_quat(q)
 
 
+# Twin of gafdata.geometry.quat_multiply (numpy); tests/test_geometry_twins.py keeps them equal.
 def quat_multiply(q1_xyzw: Tensor, q2_xyzw: Tensor) -> Tensor:
     """Hamilton product ``q1 * q2`` (rotate by q2, then by q1), shapes broadcast ``(..., 4)``."""
     x1, y1, z1, w1 = q1_xyzw.unbind(-1)
@@ -89,7 +99,7 @@ def quat_slerp(q0_xyzw: Tensor, q1_xyzw: Tensor, fraction: Tensor | float) -> Te
     dot = dot.abs().clamp(max=1.0)
     theta = torch.arccos(dot)
     sin_theta = torch.sin(theta)
-    small = sin_theta < 1e-6
+    small = sin_theta < SLERP_EPS
     safe = torch.where(small, torch.ones_like(sin_theta), sin_theta)
     w0 = torch.where(small, 1.0 - f, torch.sin((1.0 - f) * theta) / safe)
     w1 = torch.where(small, f, torch.sin(f * theta) / safe)
@@ -135,6 +145,20 @@ def pose_to_matrix(position: Tensor, quat_xyzw: Tensor) -> Tensor:
     return make_transform(quat_to_matrix(quat_xyzw), position)
 
 
+def pose8_to_matrix(pose8: Tensor) -> tuple[Tensor, Tensor]:
+    """``T_world_from_ee (..., 4, 4)`` and opening ``(...)`` of 8-d poses ``(..., 8)``
+    (:data:`gafdata.profile.POSE_NAMES`; the numpy twin is :func:`gafdata.profile.pose8_to_matrix`)."""
+    position, quat_xyzw, opening = split_pose8(pose8)
+    return pose_to_matrix(position, quat_xyzw), opening
+
+
+def pose8_from_matrix(T_world_from_ee: Tensor, opening: Tensor) -> Tensor:
+    """8-d poses ``(..., 8)`` (dtype of ``T``) of ``T_world_from_ee (..., 4, 4)`` and openings ``(...)``
+    (quaternion with ``w >= 0``; the numpy twin is :func:`gafdata.profile.pose8_from_matrix`)."""
+    position, quat_xyzw = matrix_to_pose(T_world_from_ee)
+    return torch.cat([position, quat_xyzw, opening[..., None].to(position.dtype)], dim=-1)
+
+
 def matrix_to_pose(T: Tensor) -> tuple[Tensor, Tensor]:
     """Position ``(..., 3)`` and quaternion ``(..., 4)`` x, y, z, w of rigid transforms ``(..., 4, 4)``."""
     return T[..., :3, 3], matrix_to_quat(T[..., :3, :3])
@@ -159,3 +183,14 @@ def rotate_vectors(T_or_R: Tensor, v: Tensor) -> Tensor:
 def rotation_angle(R: Tensor) -> Tensor:
     """Angle (rad) of rotation matrices ``(..., 3, 3)``, robust near 0 and pi."""
     return matrix_to_rotvec(R).norm(dim=-1)
+
+
+def look_at(eye: Tensor, target: Tensor, up: Tensor | None = None) -> Tensor:
+    """``T_cam_from_world (4, 4)`` of an OpenCV camera at ``eye (3,)`` looking at ``target (3,)`` (world
+    units), its image's up along ``up (3,)`` (default world +z), in ``eye``'s dtype."""
+    up_ = torch.tensor([0.0, 0.0, 1.0], dtype=eye.dtype) if up is None else up
+    z = (target - eye) / (target - eye).norm()
+    x = torch.linalg.cross(z, up_)
+    x = x / x.norm()
+    y = torch.linalg.cross(z, x)
+    return invert_transform(make_transform(torch.stack([x, y, z], dim=1), eye))

@@ -12,7 +12,6 @@ function returns one value per image, shape ``(...)``.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import torch
@@ -111,7 +110,3 @@ def mean_metrics(rows: Sequence[dict[str, float | None]]) -> dict[str, float | N
         out[k] = float(sum(vals) / len(vals)) if vals else None  # type: ignore[arg-type]
     return out
 
-
-def psnr_from_mse(mse: float) -> float:
-    """PSNR (dB) of a mean squared error on [0, 1] images."""
-    return -10.0 * math.log10(max(mse, 1e-10))

@@ -38,7 +38,7 @@ import torch
 from torch import Tensor
 
 from gafmodel.distributed import shared_denominator
-from gafmodel.geometry import invert_transform, pose_to_matrix
+from gafmodel.geometry import invert_transform, pose8_to_matrix
 from gafmodel.gripper import FINGER_MAX_TRAVEL, PART_LEFT, PART_RIGHT, render_gripper
 
 if TYPE_CHECKING:
@@ -77,7 +77,8 @@ class GripperTargets:
 def ee_from_state(state: Tensor) -> tuple[Tensor, Tensor]:
     """``T_world_from_ee (..., 4, 4)`` and opening ``(...)`` in [0, 1] from 8-d states
     (position m, quaternion x, y, z, w, opening)."""
-    return pose_to_matrix(state[..., :3].float(), state[..., 3:7].float()), state[..., 7].float().clamp(0, 1)
+    T_world_from_ee, opening = pose8_to_matrix(state.float())
+    return T_world_from_ee, opening.clamp(0, 1)
 
 
 def ee_motion_in_cam0(T_cam0_from_world: Tensor, T_world_from_ee: Tensor, T_world_from_ee_future: Tensor) -> Tensor:

@@ -85,6 +85,7 @@ class Gaussians:
         gripper_weight: ``(B, N)`` in [0, 1], how much each Gaussian follows ``gripper_motion``.
     """
 
+    # Same fields as gafmodel.heads.HeadOutputs on purpose: their flat (B, N, ...) form.
     means: Tensor
     delta_means: Tensor
     quats: Tensor
@@ -147,6 +148,7 @@ class Gaussians:
         basis = sh_basis(degree, d)  # (B, C, N, K)
         return torch.sigmoid(torch.einsum("bnck,bmnk->bmnc", self.sh, basis))
 
+    # Same keyword tail as gafmodel.render.rasterize on purpose (background, backend passed straight on).
     def render(
         self,
         K: Tensor,

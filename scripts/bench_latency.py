@@ -17,56 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
-PARTS = ("gaf", "init_action", "guidance", "denoise")
-
-
-def observation(size: int) -> tuple[dict[str, torch.Tensor], list[str]]:
-    """One preprocessed ``(1, ...)`` observation of push_button and its camera names."""
-    from lerobot_env_gaf.env import make_env
-
-    env = make_env("push_button", cameras="inputs", observation_width=size, observation_height=size)
-    obs, _ = env.reset(seed=0)
-    cams = list(obs["pixels"])
-    batch = {
-        f"observation.images.{c}": torch.from_numpy(np.ascontiguousarray(obs["pixels"][c]))
-        .permute(2, 0, 1)[None]
-        .float()
-        / 255.0
-        for c in cams
-    }
-    batch["observation.state"] = torch.from_numpy(obs["agent_pos"])[None]
-    batch["observation.calibration"] = torch.from_numpy(obs["calibration"])[None]
-    env.close()
-    return batch, cams
-
-
-def make_policy(model_size: str, size: int, cams: list[str], workdir: Path):
-    """A refiner-stage GafPolicy of ``model_size`` whose frozen GAF comes from a saved world-model stage."""
-    from lerobot.configs.types import FeatureType, PolicyFeature
-    from lerobot_policy_gaf import GafConfig, GafPolicy
-
-    from gafdata.profile import calibration_names
-
-    feats = {f"observation.images.{c}": PolicyFeature(FeatureType.VISUAL, (3, size, size)) for c in cams}
-    feats["observation.state"] = PolicyFeature(FeatureType.STATE, (8,))
-    feats["observation.calibration"] = PolicyFeature(FeatureType.STATE, (25 * len(cams),))
-    out = {"action": PolicyFeature(FeatureType.ACTION, (8,))}
-    common = dict(
-        input_features=feats,
-        output_features=out,
-        calibration_names=calibration_names(cams),
-        device="cpu",
-        model_size=model_size,
-        lpips_weight=0.0,
-    )
-    wm = GafPolicy(GafConfig(stage="world_model", **common))
-    wm.save_pretrained(workdir / model_size)
-    del wm
-    policy = GafPolicy(GafConfig(stage="refiner", world_model_path=str(workdir / model_size), **common))
-    return policy.eval()
+from gaf.latency import PARTS, make_policy, observation
 
 
 def bench_gripper(runs: int) -> float:
@@ -75,9 +28,7 @@ def bench_gripper(runs: int) -> float:
     from gafmodel.gripper import render_gripper
 
     g = torch.Generator().manual_seed(0)
-    T = make_transform(
-        rotvec_to_matrix(torch.randn(8, 3, 3, generator=g) * 0.5), torch.tensor([0.0, 0.0, 0.5])
-    )
+    T = make_transform(rotvec_to_matrix(torch.randn(8, 3, 3, generator=g) * 0.5), torch.tensor([0.0, 0.0, 0.5]))
     K = torch.tensor([[110.0, 0.0, 63.5], [0.0, 110.0, 63.5], [0.0, 0.0, 1.0]])
     render_gripper(T, K, 128, 128, torch.rand(8, generator=g))
     times = []

@@ -13,7 +13,7 @@ Records N PyBullet demos (one episode each), then times, each in a fresh process
   ``M(n) = a n + b n^2``: ``b`` near 0 says the merge costs the same per shard at any count.
 
 Then prints ``T_ray(R, C) = S + U + ceil(R / C) (t + o) + M(ceil(R / G)) + M(G)`` (the two-level merge of
-:mod:`gafdata.ray_engine`: G = min(C, ceil(sqrt(R))) groups joined at once, then the groups; one level,
+:mod:`gaf.ray_engine`: G = min(C, ceil(sqrt(R))) groups joined at once, then the groups; one level,
 ``M(R)``, below 16 shards) and ``T_serial(R) = F + R c`` for R = 1,000 recordings on C = 64 cores, with
 the measured numbers. Usage::
 
@@ -40,7 +40,6 @@ from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 
 def _env() -> dict[str, str]:
@@ -64,8 +63,9 @@ def child_ray(result: Path, workers: int, storage: list[str], inputs: list[str])
     import ray
 
     import converters.pybullet as pybullet
-    from gafdata.cli import build_parser
-    from gafdata.ray_engine import convert_with_ray, start_ray, stop_ray
+    from converters.pybullet.cli import options_from_args
+    from gaf.cli import build_parser
+    from gaf.ray_engine import convert_with_ray, start_ray, stop_ray
 
     out = Path(result).with_suffix(".ds")
     argv = ["convert", *inputs, "--out", str(out), "--engine", "ray", "--workers", str(workers), *storage]
@@ -78,7 +78,7 @@ def child_ray(result: Path, workers: int, storage: list[str], inputs: list[str])
     import lerobot.datasets.aggregate  # noqa: F401  (the merge's import, timed apart from the merge)
 
     t["driver_import_s"] = time.perf_counter() - t0
-    convert_with_ray(pybullet, inputs, args, t)
+    convert_with_ray(pybullet, inputs, args.out, options_from_args(args), workers=args.workers, timings=t)
     t["wall_to_merged_s"] = time.time() - PROCESS_START
 
     @ray.remote(num_cpus=1)
@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.recordings < 2:
         raise SystemExit("bench: --recordings must be at least 2 (the serial cost per recording is a difference)")
 
-    from converters.pybullet.record import record_demos
+    from gafsim.record import record_demos
 
     n, w = args.recordings, args.workers
     with tempfile.TemporaryDirectory(prefix="gaf_bench_ray_") as tmp_name:
@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         record_demos("push_button", n, tmp / "demos", seed=0, progress=False, **size)
         eps = [str(p) for p in sorted((tmp / "demos").glob("episode_*"))]
         frames = sum(json.loads((Path(e) / "scene.json").read_text())["num_frames"] for e in eps)
-        cli = [sys.executable, "-m", "gafdata.cli", "convert"]
+        cli = [sys.executable, "-m", "gaf.cli", "convert"]
         m: dict[str, Any] = {"frames": frames}
         m["serial_s"] = _timed([*cli, *eps, "--out", str(tmp / "serial"), *storage])
         m["one_s"] = _timed([*cli, eps[0], "--out", str(tmp / "one"), *storage])
@@ -160,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _model(args: argparse.Namespace, m: dict[str, Any]) -> dict[str, Any]:
     """The costs behind the measured times and the estimate for ``--target`` (module docstring)."""
-    from gafdata.ray_engine import TREE_MERGE_FROM
+    from gaf.ray_engine import TREE_MERGE_FROM
 
     n, w, r = args.recordings, args.workers, m["ray"]
     k: dict[str, Any] = {"ray_wall": r["wall_to_merged_s"] + r["ray_stop_s"]}

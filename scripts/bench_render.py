@@ -31,24 +31,10 @@ import statistics
 import time
 
 import torch
-from torch import Tensor
 
+from gafmodel.geometry import look_at
 from gafmodel.render import rasterize
 from gafmodel.render.projection import ALPHA_MAX, ALPHA_MIN, T_MIN, project_gaussians
-
-
-def look_at(eye: Tensor, target: Tensor) -> Tensor:
-    """``T_cam_from_world`` (4, 4) of an OpenCV camera at ``eye`` looking at ``target`` (world z up)."""
-    z = target - eye
-    z = z / z.norm()
-    x = torch.linalg.cross(z, torch.tensor([0.0, 0.0, 1.0]))
-    x = x / x.norm()
-    y = torch.linalg.cross(z, x)
-    R_world_from_cam = torch.stack([x, y, z], dim=1)
-    T = torch.eye(4)
-    T[:3, :3] = R_world_from_cam.T
-    T[:3, 3] = -R_world_from_cam.T @ eye
-    return T
 
 
 def make_scene(n_input_views: int, n_render_views: int, size: int = 128, seed: int = 0):

@@ -250,7 +250,7 @@ def mode_pipeline(bag: str, mapping: str, workers: int) -> int:
 
 def mode_convert(bag: str, mapping: str, workers: int, storage: str, out: str) -> int:
     """``gafdata convert``; ``storage`` is ``images`` or a video codec."""
-    from gafdata.cli import main
+    from gaf.cli import main
 
     args = ["convert", bag, "--mapping", mapping, "--out", out, "--workers", str(workers)]
     args += ["--images"] if storage == "images" else ["--vcodec", storage]
@@ -334,7 +334,7 @@ def _child(argv: list[str]) -> None:
         import av  # noqa: F401
         import lerobot.datasets.lerobot_dataset  # noqa: F401
 
-        import gafdata.cli
+        import gaf.cli  # noqa: F401
         import gafdata.video  # noqa: F401
     base = _rss_mib()
     t = time.perf_counter()

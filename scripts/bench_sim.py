@@ -15,8 +15,6 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 
 def _peak_mib(who: int) -> float:
     return resource.getrusage(who).ru_maxrss / 1024.0  # Linux reports KiB
@@ -37,8 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--images", action="store_true", help="store PNG images instead of AV1 video")
     args = ap.parse_args(argv)
 
-    from converters.pybullet.record import record_demos
     from converters.pybullet.replay import convert_demos, find_manifests, replay_episode
+    from gafsim.record import record_demos
 
     rows: list[tuple[str, float, float, int, int, float, float]] = []
     with tempfile.TemporaryDirectory(prefix="gaf_bench_") as tmp:

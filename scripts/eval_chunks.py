@@ -49,7 +49,7 @@ def policy_batch(sample: dict[str, torch.Tensor], cameras: Sequence[str], config
     ``calibration_names`` order, ``observation.state (1, 8)``."""
     from lerobot_policy_gaf.configuration_gaf import CALIBRATION_KEY, IMAGE_PREFIX, STATE_KEY
 
-    from gafdata.calibration import calibration_layout
+    from gafdata.profile import calibration_layout
 
     idx = {c: i for i, c in enumerate(cameras)}
     batch: dict[str, torch.Tensor] = {STATE_KEY: sample["state"][0][None].float()}

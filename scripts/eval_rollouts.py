@@ -5,8 +5,8 @@
         --arm gaf=RF/pretrained_model --arm init_action=WM/pretrained_model --out runs/rollouts
 
 Every arm runs ``lerobot-eval`` on seeds ``seed0 .. seed0 + seeds - 1`` (default ``seed0`` is
-``scripts/reproduce.py``'s ``EVAL_SEED0``, far from any demo seed), beside the ``hold_still`` and
-``random`` reference controllers on the same seeds (``reproduce.reference_rollouts``). Prints each
+``gaf.rollouts.EVAL_SEED0``, far from any demo seed), beside the ``hold_still`` and
+``random`` reference controllers on the same seeds (``gaf.rollouts.reference_rollouts``). Prints each
 success rate as ``k/n`` with its Wilson 95 % interval, and the first arm against every other by
 McNemar's exact test on the paired seeds (and Fisher's, unpaired). Finished arms are kept in ``--out``
 and skipped on a rerun. ``--image-size`` and ``--n-novel`` must match the training dataset's cameras;
@@ -23,16 +23,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from reproduce import (
-    EVAL_SEED0,
-    format_p,
-    format_rate,
-    lerobot_eval_command,
-    paired_comparison,
-    read_eval_successes,
-    reference_rollouts,
-)
+from gaf.rollouts import EVAL_SEED0, lerobot_eval_command, read_eval_successes, reference_rollouts
+from gaf.stats import format_p, format_rate, paired_comparison
 
 
 def parse_arm(text: str) -> tuple[str, Path]:

@@ -30,108 +30,13 @@ from typing import Any
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from overfit_world_model import (
-    add_loss_arguments,
-    add_start_arguments,
-    gripper_loss_weights,
-    make_model,
-    make_optimizer,
-    start_plane_height,
-    train_step,
-)
-
+from gaf.training_options import add_loss_arguments, add_start_arguments, loss_config, start_plane_height
+from gafdata.profile import CALIBRATION_KEY
 from gafmodel.config import GafModelConfig
 from gafmodel.evaluation import as_float, evaluate_pairs, save_picture
-from gafmodel.losses import GafLoss, load_lpips
-from gafmodel.world_model import (
-    DEFAULT_INPUT_CAMERAS,
-    GaussianActionField,
-    split_pair,
-)
-
-
-def split_by_episode(pairs: Any, val_episodes: int) -> tuple[list[int], list[int]]:
-    """Pair indices of the training and the held-out episodes (the last ``val_episodes`` episodes)."""
-    ep_of_pair = np.asarray(pairs.data.episode_index)[pairs.starts]
-    episodes = sorted(set(ep_of_pair.tolist()))
-    if len(episodes) <= val_episodes:
-        raise SystemExit(f"dataset has {len(episodes)} episodes; need more than --val-episodes {val_episodes}")
-    val = set(episodes[-val_episodes:])
-    train_idx = [i for i, e in enumerate(ep_of_pair) if e not in val]
-    val_idx = [i for i, e in enumerate(ep_of_pair) if e in val]
-    return train_idx, val_idx
-
-
-def cache_pairs(pairs: Any, indices: Sequence[int]) -> list[dict[str, torch.Tensor]]:
-    """Decode the pairs once; images kept as uint8 to save memory."""
-    out = []
-    for i in indices:
-        s = pairs[i]
-        s["images"] = (s["images"] * 255).round().to(torch.uint8)
-        out.append(s)
-    return out
-
-
-def collate(samples: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
-    return {
-        k: torch.stack([as_float(s)[k] for s in samples]) for k in samples[0] if isinstance(samples[0][k], torch.Tensor)
-    }
-
-
-def train(
-    model: GaussianActionField,
-    samples: Sequence[dict[str, torch.Tensor]],
-    camera_names: Sequence[str],
-    steps: int,
-    lr: float,
-    batch_size: int,
-    views_per_step: int,
-    lpips_weight: float,
-    time_budget: float | None,
-    seed: int,
-    log_every: int = 50,
-    coarse_fraction: float = 0.0,
-    supervise_inputs: bool = False,
-    backbone_lr_scale: float = 1.0,
-    pyramid: Sequence[int] = (1,),
-    gripper_weights: dict[str, float] | None = None,
-) -> list[dict[str, float]]:
-    """Adam (backbone at ``backbone_lr_scale`` x lr; schedule of ``overfit_world_model.make_optimizer``),
-    random pairs per step, MSE summed over the ``pyramid`` box sizes.
-
-    The first ``coarse_fraction`` of the steps render at half resolution; ``supervise_inputs`` adds the
-    input cameras to the targets (metrics are still computed on the other cameras only);
-    ``gripper_weights``: ``GafLoss``'s motion-supervision weights (None: the paper's loss).
-    """
-    loss_fn = GafLoss(
-        lpips_weight=lpips_weight, lpips="auto" if lpips_weight > 0 else None, pyramid=tuple(pyramid),
-        **(gripper_weights or {}),
-    )  # fmt: skip
-    opt, sched = make_optimizer(model, lr, backbone_lr_scale, steps)
-    gen = torch.Generator().manual_seed(seed)
-    t0 = time.perf_counter()
-    curve = []
-    print(f"{'step':>6} {'time_s':>7} {'loss':>9} {'mse_now':>9} {'mse_future':>10}")
-    for step in range(1, steps + 1):
-        idx = torch.randint(0, len(samples), (batch_size,), generator=gen).tolist()
-        targets = list(camera_names) if supervise_inputs else None
-        batch = split_pair(collate([samples[i] for i in idx]), camera_names, target_cameras=targets)
-        scale = 2 if step <= coarse_fraction * steps else 1
-        out = train_step(model, loss_fn, opt, batch, views_per_step, gen, render_scale=scale)
-        sched.step()
-        elapsed = time.perf_counter() - t0
-        if step % log_every == 0 or step == steps:
-            terms = ("gripper_flow", "gripper_depth", "gripper_future", "gripper_token", "gripper_mask")
-            extra = " ".join(f"{k}={out[k]:.4f}" for k in terms if k in out)
-            print(f"{step:6d} {elapsed:7.1f} {out['loss']:9.5f} {out['mse_now']:9.5f} "
-                  f"{out['mse_future']:10.5f} {extra}")  # fmt: skip
-            curve.append({"step": step, "time_s": round(elapsed, 1), **out})
-        if time_budget is not None and elapsed > time_budget:
-            print(f"time budget of {time_budget:.0f} s reached at step {step}")
-            break
-    return curve
+from gafmodel.losses import load_lpips
+from gafmodel.training import cache_pairs, make_model, split_by_episode, train_on_pairs
+from gafmodel.world_model import DEFAULT_INPUT_CAMERAS, GaussianActionField, split_pair
 
 
 def paired_ratio(
@@ -171,7 +76,7 @@ def save_policy(model: GaussianActionField, dataset: str | Path, out_dir: str | 
     feats = dataset_to_policy_features(info["features"])
     outputs = {k: f for k, f in feats.items() if f.type is FeatureType.ACTION}
     inputs = {k: f for k, f in feats.items() if k not in outputs}
-    names = list(info["features"]["observation.calibration"]["names"])
+    names = list(info["features"][CALIBRATION_KEY]["names"])
     cfg = GafConfig(
         stage="world_model", input_features=inputs, output_features=outputs, calibration_names=names,
         device="cpu", **config,
@@ -216,7 +121,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     missing = [c for c in DEFAULT_INPUT_CAMERAS if c not in names]
     if missing:
         raise SystemExit(f"{args.dataset}: lacks input cameras {missing} (has {names})")
-    train_idx, val_idx = split_by_episode(pairs, args.val_episodes)
+    try:
+        train_idx, val_idx = split_by_episode(pairs, args.val_episodes)
+    except ValueError as e:
+        raise SystemExit(f"{args.dataset}: {e}") from None
     if args.max_val_pairs is not None and len(val_idx) > args.max_val_pairs:
         val_idx = [val_idx[int(i)] for i in np.linspace(0, len(val_idx) - 1, args.max_val_pairs).round()]
     print(f"{args.dataset}: {len(train_idx)} training pairs, {len(val_idx)} held-out pairs "
@@ -239,10 +147,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             args.preset, args.seed, first.T_cam_from_world_inputs[0], start_plane_height(args),
             init_scale=0.005, scale_max_px=args.scale_max_px, gripper_token=args.gripper_token,
         )  # fmt: skip
-        curve = train(
+        curve = train_on_pairs(
             model, train_samples, names, args.steps, args.lr, args.batch_size, args.views_per_step,
-            args.lpips_weight, args.time_budget, args.seed, backbone_lr_scale=args.backbone_lr_scale,
-            pyramid=args.pyramid, gripper_weights=gripper_loss_weights(args),
+            loss_config(args), args.time_budget, args.seed, backbone_lr_scale=args.backbone_lr_scale,
         )  # fmt: skip
         torch.save({"config": model.config.to_dict(), "state_dict": model.state_dict()}, out / "model.pt")
     if args.save_policy:

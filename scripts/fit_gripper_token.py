@@ -29,13 +29,11 @@ from typing import Any
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from eval_world_model import split_by_episode
-
 from gafmodel.config import GafModelConfig
 from gafmodel.evaluation import as_float
 from gafmodel.geometry import transform_points
 from gafmodel.motion_supervision import GripperTargets, ee_from_state, ee_motion_in_cam0, gripper_token_losses
+from gafmodel.training import split_by_episode
 from gafmodel.world_model import GaussianActionField, split_pair
 
 
@@ -146,12 +144,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if unexpected or any(not k.startswith("gripper_head.") for k in missing):
         raise SystemExit(f"{args.checkpoint}: its weights do not match its config ({(missing + unexpected)[:3]} ...)")
     pairs = FramePairs(args.dataset)
-    if args.val_dataset is None:
-        val_pairs = pairs
-        train_idx, val_idx = split_by_episode(pairs, args.val_episodes)
-    else:
-        val_pairs = FramePairs(args.val_dataset)
-        train_idx, val_idx = list(range(len(pairs))), split_by_episode(val_pairs, args.val_episodes)[1]
+    val_pairs = pairs if args.val_dataset is None else FramePairs(args.val_dataset)
+    try:
+        train_idx, val_idx = split_by_episode(val_pairs, args.val_episodes)
+    except ValueError as e:
+        raise SystemExit(f"{args.val_dataset or args.dataset}: {e}") from None
+    if args.val_dataset is not None:
+        train_idx = list(range(len(pairs)))
         if val_pairs[0]["images"].shape[-2:] != pairs[0]["images"].shape[-2:]:
             raise SystemExit(f"--val-dataset {args.val_dataset}: its images are not the size of --dataset's")
     t0 = time.perf_counter()

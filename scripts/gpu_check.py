@@ -73,10 +73,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_render import look_at
-
+from gafmodel.geometry import look_at
 from gafmodel.render import rasterize
 
 SECTIONS = ("gsplat_parity", "rasterizer_speed", "training_throughput", "chunk_latency", "gpu_memory")
@@ -585,12 +582,14 @@ def train_preset(
 def section_training(run: Run) -> dict[str, Any]:
     """:func:`train_preset` for each training preset; one that runs out of memory records it and the
     next one still runs."""
-    from gafmodel.losses import GafLoss
+    from gafmodel.training import WorldModelLossConfig
 
     deadline = run.section_deadline("training_throughput")
     s = run.sizes
     batch = training_batch(run, seed=0)
-    loss_fn = GafLoss(lpips_weight=0.0 if run.dry_run else 0.05, lpips=None if run.dry_run else "auto")
+    # The paper's loss (no motion supervision), without LPIPS in the dry run.
+    paper = WorldModelLossConfig(motion_supervision=False)
+    loss_fn = dataclasses.replace(paper, lpips_weight=0.0 if run.dry_run else paper.lpips_weight).build()
     loss_fn = loss_fn.to(run.device)
     cases: list[dict[str, Any]] = []
     for preset in s.train_presets:
@@ -615,13 +614,13 @@ def section_training(run: Run) -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------------------------------
-# Chunk latency (the path of scripts/bench_latency.py)
+# Chunk latency (the path of scripts/bench_latency.py, gaf.latency)
 
 
 def time_chunks(run: Run, policy: Any, batch: dict[str, Tensor]) -> dict[str, Any]:
     """Median seconds of ``predict_action_chunk`` (synchronised) over ``latency_runs`` after the warm-ups,
     and the medians of its parts."""
-    from bench_latency import PARTS
+    from gaf.latency import PARTS
 
     for _ in range(run.sizes.latency_warmup):
         policy.predict_action_chunk(batch)
@@ -648,7 +647,7 @@ def time_chunks(run: Run, policy: Any, batch: dict[str, Tensor]) -> dict[str, An
 
 def section_latency(run: Run) -> dict[str, Any]:
     """:func:`time_chunks` for each latency preset, on one PyBullet observation."""
-    from bench_latency import make_policy, observation
+    from gaf.latency import make_policy, observation
 
     deadline = run.section_deadline("chunk_latency")
     s = run.sizes

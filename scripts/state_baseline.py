@@ -24,14 +24,16 @@ from typing import Any
 import numpy as np
 import pyarrow.parquet as pq
 
+from gafdata.profile import STATE_KEY
+
 
 def load_pairs(root: Path, dt: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(features (P, 4), displacement (P, 3), episode (P,))`` of every pair (t, t + dt) of ``root``."""
     files = sorted((root / "data").glob("*/*.parquet"))
     if not files:
         raise SystemExit(f"{root}: no data/*/*.parquet files: is this a gaf dataset?")
-    tables = [pq.read_table(f, columns=["observation.state", "episode_index", "frame_index"]) for f in files]
-    state = np.concatenate([np.stack(t.column("observation.state").to_numpy(zero_copy_only=False)) for t in tables])
+    tables = [pq.read_table(f, columns=[STATE_KEY, "episode_index", "frame_index"]) for f in files]
+    state = np.concatenate([np.stack(t.column(STATE_KEY).to_numpy(zero_copy_only=False)) for t in tables])
     episode = np.concatenate([t.column("episode_index").to_numpy() for t in tables])
     frame = np.concatenate([t.column("frame_index").to_numpy() for t in tables])
     feats, disp, eps = [], [], []

@@ -14,14 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from gafdata.geometry import (
+from gafdata.geometry import invert_transform, make_transform, pose_to_matrix
+from gafsim.opengl import (
     K_from_opengl_projection,
     T_cam_from_world_from_opengl_view,
-    invert_transform,
-    make_transform,
     opengl_projection_from_K,
     opengl_view_from_T_cam_from_world,
-    pose_to_matrix,
 )
 
 ARM_JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
@@ -227,7 +225,7 @@ def convert_argv(src: str | Path, out: Path, cams: Path) -> list[str]:
 def shared_conversion(tmp_path_factory) -> tuple[Recording, Path, Path]:
     """``(recording, calibration YAML, converted dataset)``: built once per process (a few seconds)."""
     if "joint" not in _SHARED:
-        from gafdata.cli import main
+        from gaf.cli import main
 
         tmp = tmp_path_factory.mktemp("shared_joint_source")
         rec = build_joint_space_dataset(tmp / "panda_joints")

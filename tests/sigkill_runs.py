@@ -122,7 +122,7 @@ def _child(step: dict[str, Any], connections: str) -> int:
     _disable_network(connections)
     if step["kill"]:
         _install_kill(step["kill"])
-    from gafdata.cli import main
+    from gaf.cli import main
 
     return main(step["argv"])
 
@@ -153,7 +153,7 @@ def main(plan_file: str) -> int:
     from gafdata.video import dataset_class
 
     dataset_class()  # LeRobot (and torch) once, before any fork
-    import gafdata.cli  # noqa: F401
+    import gaf.cli  # noqa: F401
 
     codes: list[int] = []
     for step in plan["steps"]:

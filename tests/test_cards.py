@@ -57,7 +57,7 @@ def small_dataset(tmp_path_factory) -> Path:
 def test_dataset_card_header_and_numbers(small_dataset):
     from huggingface_hub import DatasetCard
 
-    from gafdata.cards import render_dataset_card
+    from gaf.cards import render_dataset_card
 
     text = render_dataset_card(small_dataset, "tester/small-pairs", image_path="media/contact_sheet.png")
     card = DatasetCard(text)
@@ -92,7 +92,7 @@ def test_dataset_card_header_and_numbers(small_dataset):
 
 @pytest.mark.slow
 def test_dataset_card_pairs_match_the_reader(small_dataset):
-    from gafdata.cards import dataset_card_context
+    from gaf.cards import dataset_card_context
     from gafdata.pairs import FramePairs
 
     ctx = dataset_card_context(small_dataset, "tester/x")
@@ -102,8 +102,7 @@ def test_dataset_card_pairs_match_the_reader(small_dataset):
 
 def test_model_card_header_and_numbers():
     from huggingface_hub import ModelCard
-
-    from gafdata.cards import render_model_card
+    from lerobot_policy_gaf.model_card import render_model_card
 
     config = {
         "type": "gaf",
@@ -147,8 +146,7 @@ def test_model_card_header_and_numbers():
 
 def test_model_card_from_lerobot_eval_and_without_results():
     from huggingface_hub import ModelCard
-
-    from gafdata.cards import normalise_metrics, render_model_card
+    from lerobot_policy_gaf.model_card import normalise_metrics, render_model_card
 
     eval_info = {
         "overall": {"pc_success": 45.0, "n_episodes": 40},

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from gafdata.cli import main
+from gaf.cli import main
 
 
 def run_cli(capsys, *argv):
@@ -19,7 +19,7 @@ def run_cli(capsys, *argv):
 
 
 def test_help_on_every_command(capsys):
-    from gafdata.cli import build_parser
+    from gaf.cli import build_parser
 
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
@@ -100,7 +100,7 @@ def test_corrupt_parquet(capsys, tiny_copy):
 
 def test_subprocess_has_no_traceback(tmp_path):
     r = subprocess.run(
-        [sys.executable, "-m", "gafdata.cli", "validate", str(tmp_path)], capture_output=True, text=True
+        [sys.executable, "-m", "gaf.cli", "validate", str(tmp_path)], capture_output=True, text=True
     )
     assert r.returncode == 1 and "Traceback" not in r.stderr and r.stderr.count("\n") == 1
 

@@ -10,7 +10,7 @@ import sys
 import pytest
 from gaf_testing import write_tiny
 
-from gafdata.cli import main
+from gaf.cli import main
 from gafdata.errors import GafDataError
 
 
@@ -60,7 +60,7 @@ def _with_closed_stdout(args: list[str]) -> subprocess.CompletedProcess:
     os.close(r)
     try:
         return subprocess.run(
-            [sys.executable, "-m", "gafdata.cli", *args],
+            [sys.executable, "-m", "gaf.cli", *args],
             stdout=w,
             stderr=subprocess.PIPE,
             text=True,

@@ -109,7 +109,8 @@ def _scene_priors(out: Path) -> None:
     from accelerate import Accelerator
     from accelerate.utils import DistributedDataParallelKwargs
     from lerobot_policy_gaf import GafConfig, GafPolicy
-    from lerobot_policy_gaf.modeling_gaf import calibration_layout
+
+    from gafdata.profile import calibration_layout
 
     acc = Accelerator(cpu=True, kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)])
     inp, outputs, names = syn.features(32)

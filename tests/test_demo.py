@@ -13,7 +13,7 @@ import pytest
 def test_demo_end_to_end(tmp_path):
     out = tmp_path / "demo"
     cmd = [
-        sys.executable, "-m", "gafdata.cli", "demo", "--out", str(out), "--episodes", "2", "--size", "32",
+        sys.executable, "-m", "gaf.cli", "demo", "--out", str(out), "--episodes", "2", "--size", "32",
         "--novel", "1", "--world-model-steps", "2", "--refiner-steps", "2", "--eval-episodes", "1",
     ]  # fmt: skip
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
@@ -32,7 +32,7 @@ def test_demo_end_to_end(tmp_path):
 
 
 def test_demo_refuses_a_used_folder(tmp_path, capsys):
-    from gafdata.cli import main
+    from gaf.cli import main
 
     (tmp_path / "x").write_text("keep me")
     code = main(["demo", "--out", str(tmp_path)])

@@ -1,5 +1,5 @@
 """Issue 14: distortion in the profile (1.1), the reading of 1.0 datasets, and the one owner of the
-calibration layout and of K under resizing (``gafdata.calibration``)."""
+calibration layout and of K under resizing (``gafdata.profile``)."""
 
 from __future__ import annotations
 
@@ -12,15 +12,16 @@ import yaml
 from ros_recordings import Scene, write_rosbag2
 
 from converters.ros.conversion import _camera_specs, plan_input
-from gafdata.calibration import (
+from gafdata.errors import GafDataError, ProfileError
+from gafdata.profile import (
+    PROFILE_VERSION,
+    CameraSpec,
     calibration_layout,
     calibration_names,
     pack_calibration,
     resize_K,
     unpack_calibration,
 )
-from gafdata.errors import GafDataError, ProfileError
-from gafdata.profile import PROFILE_VERSION, CameraSpec
 from gafdata.reader import GafDataset
 from gafdata.validate import validate_dataset
 

@@ -22,11 +22,11 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.optim.optimizers import AdamConfig
 from lerobot.policies.pretrained import PreTrainedPolicy
 
-from converters.pybullet.cameras import default_rig
-from converters.pybullet.sim import run_expert
-from converters.pybullet.tasks import make_task
 from gafdata.profile import CALIBRATION_KEY, STATE_KEY, CameraSpec, image_key
 from gafdata.writer import build_features
+from gafsim.cameras import default_rig
+from gafsim.sim import run_expert
+from gafsim.tasks import make_task
 
 # ── a scripted expert as a LeRobot policy (test only) ────────────────────
 
@@ -250,8 +250,8 @@ def test_clip_action_keeps_in_box_actions_and_normalises_the_quaternion():
 def test_the_workspace_box_holds_every_expert_command_and_the_home_pose():
     from lerobot_env_gaf.env import WORKSPACE_HIGH_M, WORKSPACE_LOW_M
 
-    from converters.pybullet.sim import TaskSim
-    from converters.pybullet.tasks import TASKS
+    from gafsim.sim import TaskSim
+    from gafsim.tasks import TASKS
 
     for task in TASKS:
         for seed in (0, 1, 2, 100_000):

@@ -3,14 +3,18 @@ rated with Wilson intervals and compared with McNemar's test on the paired seeds
 
 from __future__ import annotations
 
+import argparse
 import json
-import sys
+import runpy
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-import eval_rollouts
+#: The script's functions, run by runpy (scripts are not a package).
+eval_rollouts = SimpleNamespace(
+    **runpy.run_path(str(Path(__file__).resolve().parents[1] / "scripts" / "eval_rollouts.py"))
+)
 
 
 def _finished(out: Path, name: str, successes: list[bool]) -> None:
@@ -43,5 +47,5 @@ def test_paired_report_of_finished_arms(tmp_path: Path, capsys: pytest.CaptureFi
 def test_arms_are_checked_before_anything_runs(tmp_path: Path) -> None:
     with pytest.raises(SystemExit):
         eval_rollouts.main(["--arm", f"gaf={tmp_path / 'missing'}", "--out", str(tmp_path / "o")])
-    with pytest.raises(eval_rollouts.argparse.ArgumentTypeError, match="name=checkpoint"):
+    with pytest.raises(argparse.ArgumentTypeError, match="name=checkpoint"):
         eval_rollouts.parse_arm("gaf")

@@ -3,17 +3,20 @@ episode of a motion that is a function of the end-effector state."""
 
 from __future__ import annotations
 
-import sys
+import runpy
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import torch
 from test_world_model import small_config
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-import fit_gripper_token
-
 from gafmodel.world_model import GaussianActionField
+
+#: The script's functions, run by runpy (scripts are not a package).
+fit_gripper_token = SimpleNamespace(
+    **runpy.run_path(str(Path(__file__).resolve().parents[1] / "scripts" / "fit_gripper_token.py"))
+)
 
 
 def _dataset(out: Path, episodes: int = 4, length: int = 12, size: int = 32) -> Path:

@@ -3,13 +3,14 @@ numbers, and without CUDA a real run stops with one line."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
+import runpy
 import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import pytest
@@ -34,12 +35,8 @@ def _number(x: Any) -> bool:
 
 
 def _load_script(monkeypatch: pytest.MonkeyPatch) -> Any:
-    spec = importlib.util.spec_from_file_location("gpu_check", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "gpu_check", mod)  # its dataclasses look their module up there
-    spec.loader.exec_module(mod)
-    return mod
+    """The script's functions, run by runpy (scripts are not a package)."""
+    return SimpleNamespace(**runpy.run_path(str(SCRIPT), run_name="gpu_check"))
 
 
 @pytest.mark.timeout(240)

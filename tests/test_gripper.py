@@ -180,11 +180,8 @@ def _pybullet_segmentation(T_cam_from_world: np.ndarray, K: np.ndarray, size: in
     pb = pytest.importorskip("pybullet")
     import pybullet_data
 
-    from gafdata.geometry import (
-        opengl_projection_from_K,
-        opengl_view_from_T_cam_from_world,
-        pose_to_matrix,
-    )
+    from gafdata.geometry import pose_to_matrix
+    from gafsim.opengl import opengl_projection_from_K, opengl_view_from_T_cam_from_world
 
     cid = pb.connect(pb.DIRECT)
     try:

@@ -20,7 +20,7 @@ TOKEN = "hf_gafTestToken0123456789abcdef"
 
 
 def cli(argv: list[str], capsys) -> tuple[int, str, str]:
-    from gafdata.cli import main
+    from gaf.cli import main
 
     capsys.readouterr()
     rc = main(argv)
@@ -103,7 +103,7 @@ def test_cli_in_a_fresh_process_reads_hf_endpoint_and_hf_token(dataset, hub, tmp
 
     env = dict(os.environ)  # HF_ENDPOINT, HF_TOKEN, HF_HUB_DISABLE_XET, HF_HOME set by hub_environment
     assert env["HF_ENDPOINT"] == hub.url and env["HF_TOKEN"] == TOKEN and "HF_HUB_OFFLINE" not in env
-    run = [sys.executable, "-m", "gafdata.cli", "-v"]
+    run = [sys.executable, "-m", "gaf.cli", "-v"]
     push = subprocess.run([*run, "push", str(dataset), "--repo-id", "tester/from-env"], env=env,
                           capture_output=True, text=True, timeout=300)  # fmt: skip
     assert push.returncode == 0, push.stderr
@@ -152,7 +152,7 @@ def test_lfs_upload_dropped_halfway_is_retried(dataset, hub, capsys):
 
 @pytest.mark.slow
 def test_branch_revision_and_pull_errors(dataset, hub, tmp_path, capsys):
-    from gafdata.hub import pull_dataset, push_dataset
+    from gaf.hub import pull_dataset, push_dataset
 
     push_dataset(dataset, "tester/branchy", branch="v1")
     with pytest.raises(Exception, match="revision not found"):
@@ -310,7 +310,7 @@ def test_gaf_checkpoint_round_trip(hub, tmp_path, capsys):
 @pytest.mark.slow
 def test_policy_model_card_for_the_lerobot_push():
     """What a policy's generate_model_card override returns for `lerobot-train --policy.push_to_hub`."""
-    from gafdata.cards import policy_model_card
+    from lerobot_policy_gaf.model_card import policy_model_card
 
     policy, _ = _tiny_policy()
     card = policy_model_card(policy, repo_id="tester/act-tiny", metrics={"lpips": 0.2})

@@ -26,7 +26,7 @@ def hub(tmp_path):
 
 
 def _push(dataset: Path, repo_id: str, capsys, caplog) -> tuple[int, str]:
-    from gafdata.cli import main
+    from gaf.cli import main
 
     capsys.readouterr()
     caplog.clear()

@@ -12,7 +12,7 @@ from gafdata.errors import GafDataError
 
 
 def test_out_inside_a_file_is_refused_before_converting(tmp_path: Path, capsys) -> None:
-    from gafdata.cli import main
+    from gaf.cli import main
 
     blocker = tmp_path / "notes.txt"
     blocker.write_text("a file, not a folder")
@@ -37,8 +37,8 @@ def _info(K: np.ndarray):
     ],
 )
 def test_camera_info_calibration_errors_name_the_real_problem(fx: float, changes: int, needle: str) -> None:
-    from converters.ros.conversion import _camera_plan
     from converters.ros.mapping import CameraMap
+    from converters.ros.planning import _camera_plan
 
     K = np.zeros((3, 3)) if fx == 0 else np.array([[fx, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]])
     cam = CameraMap(name="front", topic="/front/image", info="/front/camera_info")

@@ -4,7 +4,6 @@ is imported, with the file or option named (a missing video file too, not a netw
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
@@ -61,13 +60,14 @@ def test_panda_default_ee_link_and_position_mapping_note():
     from lerobot_source import panda_urdf
 
     from converters.lerobot.kinematics import UrdfKinematics
-    from converters.lerobot.pipeline import choice_notes, pose_reader
+    from converters.lerobot.options import LeRobotOptions
+    from converters.lerobot.pose import choice_notes, pose_reader
 
     feature = {"dtype": "float32", "shape": (8,), "names": [f"motor_{i}" for i in range(8)]}
-    args = argparse.Namespace(state_is_pose=False, pose_layout=None, joint_names=None, gripper=None, gripper_range=None)
+    options = LeRobotOptions()
     with UrdfKinematics(panda_urdf()) as kin:
         assert kin.ee_link == "panda_grasptarget"
-        reader = pose_reader("observation.state", feature, args, kin, np.eye(4), "src")
+        reader = pose_reader("observation.state", feature, options, kin, np.eye(4), "src")
         notes = choice_notes(kin, reader)
     assert notes[0].startswith("end-effector link panda_grasptarget (the last fixed link")
     assert "mapped by position: observation.state[0]=panda_joint1" in notes[1] and len(notes) == 2
@@ -117,7 +117,7 @@ def test_argument_mistakes_fail_fast_before_lerobot_and_torch(tmp_path):
     }
     script = (
         "import io, json, sys, time, contextlib\n"
-        "from gafdata.cli import main\n"
+        "from gaf.cli import main\n"
         "res = {}\n"
         "for name, argv in json.loads(sys.argv[1]).items():\n"
         "    err = io.StringIO()\n"
@@ -140,11 +140,12 @@ def test_argument_mistakes_fail_fast_before_lerobot_and_torch(tmp_path):
 
 
 def test_check_arguments_reads_no_video_for_left_out_episodes(tmp_path):
-    from converters.lerobot.pipeline import check_arguments
+    from converters.lerobot.conversion import check_arguments
+    from converters.lerobot.options import LeRobotOptions
 
     src = _fake_source(tmp_path / "src")
     (src / "videos" / "observation.images.top" / "chunk-000").mkdir(parents=True)
     (src / "videos" / "observation.images.top" / "chunk-000" / "file-000.mp4").write_bytes(b"\0")
-    check_arguments(str(src), argparse.Namespace(lerobot_episodes="1", camera_map=["top=front"]))
+    check_arguments(str(src), LeRobotOptions(lerobot_episodes="1", camera_map=("top=front",)))
     with pytest.raises(ConversionError, match="--camera-map 'left'"):
-        check_arguments(str(src), argparse.Namespace(camera_map=["left=front"]))
+        check_arguments(str(src), LeRobotOptions(camera_map=("left=front",)))

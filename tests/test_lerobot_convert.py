@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import sys
@@ -22,13 +21,14 @@ from lerobot_source import (
 )
 
 import converters.lerobot as lerobot_converter
+from converters.lerobot import LeRobotOptions
 from converters.lerobot.calibration import load_calibration_yaml
 from gafdata.errors import ConversionError
 from gafdata.geometry import invert_transform, make_transform, matrix_to_pose, pose_to_matrix
 
 
 def run_cli(argv: list[str], capsys) -> tuple[int, str, str]:
-    from gafdata.cli import main
+    from gaf.cli import main
 
     capsys.readouterr()  # drop what earlier steps printed (LeRobot's progress bars)
     rc = main(argv)
@@ -126,17 +126,15 @@ def test_masks_cover_the_gripper_pybullet_sees(joint_source, converted):
         assert m.any(axis=(1, 2)).all()
 
 
-def _fk_args(**kw) -> argparse.Namespace:
-    base = dict(state_is_pose=False, pose_layout=None, joint_names=None, gripper=None, gripper_range=None)
-    base.update(kw)
-    return argparse.Namespace(**base)
+def _fk_args(**kw) -> LeRobotOptions:
+    return LeRobotOptions(**kw)
 
 
 @pytest.mark.slow
 def test_joint_names_option_and_gripper_range(joint_source):
     """Generic state names: --joint-names maps them to URDF joints; a raw gripper needs --gripper-range."""
     from converters.lerobot.kinematics import UrdfKinematics
-    from converters.lerobot.pipeline import pose_reader
+    from converters.lerobot.pose import pose_reader
 
     rec, _ = joint_source
     names = [f"motor_{i}" for i in range(7)] + ["grip_width"]
@@ -368,11 +366,10 @@ def test_missing_calibration_ee_pose_and_images_are_one_line_errors(joint_source
 
 
 @pytest.mark.slow
-def test_gaf_dataset_is_not_reconverted(converted, tmp_path, capsys):
-    rc, _, err = run_cli(
-        ["convert", str(converted), "--out", str(tmp_path / "x"), "--source-kind", "lerobot"], capsys
-    )
-    _one_line_error(rc, err, "already a gaf frame-pair dataset")
+def test_gaf_dataset_is_not_reconverted(converted, tmp_path):
+    with pytest.raises(ConversionError, match="already a gaf frame-pair dataset") as e:
+        lerobot_converter.convert([str(converted)], tmp_path / "x", LeRobotOptions())
+    assert "\n" not in str(e.value) and not (tmp_path / "x").exists()
 
 
 @pytest.mark.slow

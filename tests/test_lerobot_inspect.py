@@ -7,7 +7,7 @@ import shlex
 
 from lerobot_source import build_joint_space_dataset
 
-from gafdata.cli import main
+from gaf.cli import main
 
 
 def test_inspect_describes_a_lerobot_dataset(tmp_path, capsys):

@@ -1,8 +1,9 @@
 """Slow: a tiny GAF model overfits ONE PyBullet frame pair on CPU (issue 6's bar, about 5 minutes on 2 cores).
 
 Records one short push_button episode with ``gafdata sim`` + ``gafdata convert`` (into tmp), then runs
-``scripts/overfit_world_model.py``'s loop with its defaults on one pair: inputs front_left/front_right at
-t, targets every other camera (wrist, novel_*) at t (current Gaussians) and t + dt (future Gaussians).
+``gafmodel.training.overfit`` (the loop of ``scripts/overfit_world_model.py``) with its defaults on one
+pair: inputs front_left/front_right at t, targets every other camera (wrist, novel_*) at t (current
+Gaussians) and t + dt (future Gaussians).
 
 Asserted: novel-view PSNR above 25 dB now and 22 dB future (issue 6), a curve that starts low (the
 untrained model on the table plane, about 14 dB) and the picture. 500 steps with the defaults take
@@ -12,31 +13,22 @@ the latter reached 26.0.
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from gafmodel.evaluation import save_picture
+from gafmodel.training import load_pair, overfit
+
 # Fixed steps (not a time budget) so the result does not depend on the machine's load.
 OVERFIT_STEPS = 500
-
-
-def _load_script():
-    path = REPO / "scripts" / "overfit_world_model.py"
-    spec = importlib.util.spec_from_file_location("overfit_world_model", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_tiny_model_overfits_one_pybullet_pair(tmp_path) -> None:
-    gafdata = [sys.executable, "-m", "gafdata.cli"]
+    gafdata = [sys.executable, "-m", "gaf.cli"]
     demos, dataset = tmp_path / "demos", tmp_path / "ds"
     subprocess.run(
         [*gafdata, "sim", "--task", "push_button", "--episodes", "1", "--out", str(demos)],
@@ -44,10 +36,9 @@ def test_tiny_model_overfits_one_pybullet_pair(tmp_path) -> None:
         capture_output=True,
     )
     subprocess.run([*gafdata, "convert", str(demos), "--out", str(dataset)], check=True, capture_output=True)
-    script = _load_script()
-    sample, names = script.load_pair(dataset, 10)
-    res = script.overfit(sample, names, steps=OVERFIT_STEPS, eval_every=100)
-    png = script.save_picture(tmp_path / "overfit.png", res["batch"], res["rendered"])
+    sample, names = load_pair(dataset, 10)
+    res = overfit(sample, names, steps=OVERFIT_STEPS, eval_every=100)
+    png = save_picture(tmp_path / "overfit.png", res["batch"], res["rendered"])
     assert png.is_file() and png.stat().st_size > 1000
     start, final = res["history"][0], res["final"]
     assert start["step"] == 0 and start["psnr_now"] < 18.0, start["psnr_now"]

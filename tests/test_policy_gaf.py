@@ -12,7 +12,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).parent))
 import _gaf_synthetic as syn
 from lerobot_policy_gaf import GafConfig, GafPolicy, make_gaf_pre_post_processors
-from lerobot_policy_gaf.modeling_gaf import WorldModelNotFoundError, calibration_layout
+from lerobot_policy_gaf.modeling_gaf import WorldModelNotFoundError
+
+from gafdata.profile import calibration_layout
 
 SIZE = 32
 

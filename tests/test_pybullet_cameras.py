@@ -6,14 +6,10 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from converters.pybullet.cameras import CameraConfig, default_rig, render
-from converters.pybullet.sim import TaskSim
-from gafdata.geometry import (
-    K_from_opengl_projection,
-    is_rigid,
-    opengl_projection_from_K,
-    project_points,
-)
+from gafdata.geometry import is_rigid, project_points
+from gafsim.cameras import CameraConfig, default_rig, render
+from gafsim.opengl import K_from_opengl_projection, opengl_projection_from_K
+from gafsim.sim import TaskSim
 
 
 def _marker(bc, radius: float = 0.012) -> int:
@@ -42,7 +38,7 @@ def sim():
 
 def _check_points(sim, cam: CameraConfig, points: np.ndarray, T_link=None) -> int:
     """Render a marker at each point in an empty world (no occluders) and compare with the projection."""
-    from converters.pybullet.scene import connect, disconnect
+    from gafsim.scene import connect, disconnect
 
     bc = connect()
     uid = _marker(bc)

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 import converters.pybullet as pb
-from converters.pybullet.record import record_demos, record_episode
 from converters.pybullet.replay import convert_demos, read_generic_robot_log, replay_episode
-from converters.pybullet.sim import TaskSim
-from gafdata.cli import main as gafdata_main
+from gaf.cli import main as gafdata_main
 from gafdata.errors import ConversionError, RecordingError
+from gafsim.record import record_demos, record_episode
+from gafsim.sim import TaskSim
 
 
 @pytest.fixture(scope="module")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from converters.pybullet.sim import TaskSim, run_expert
-from converters.pybullet.tasks import TASKS, Waypoint, make_task, waypoints_to_commands
 from gafdata.errors import GafDataError
+from gafsim.sim import TaskSim, run_expert
+from gafsim.tasks import TASKS, Waypoint, make_task, waypoints_to_commands
 
 ALL = list(TASKS)
 

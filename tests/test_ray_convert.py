@@ -19,11 +19,21 @@ import numpy as np
 import pytest
 from ros_recordings import Scene, write_mapping, write_mcap_ros2, write_rosbag2
 
-from gafdata.cli import main
+from converters.options import CommonOptions
+from converters.ros.options import RosOptions
+from gaf.cli import main
+from gaf.ray_engine import convert_shard, report, staging_path
 from gafdata.errors import ConversionError
 from gafdata.profile import CameraSpec, GafMeta
-from gafdata.ray_engine import convert_shard, ranges_text, report, shard_groups, staging_path
-from gafdata.shards import Shard, ShardDataset, check_shards, harmonise_static_calibration, merge_source
+from gafdata.shards import (
+    Shard,
+    ShardDataset,
+    check_shards,
+    harmonise_static_calibration,
+    merge_source,
+    ranges_text,
+    shard_groups,
+)
 from gafdata.writer import build_features, partial_path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -121,22 +131,18 @@ def test_episode_groups_follow_one_another():
 
 
 def test_lerobot_source_is_split_by_episode_ranges(tmp_path):
-    import argparse
-
     import converters.lerobot as lr
 
     src = tmp_path / "src"
     (src / "meta").mkdir(parents=True)
     (src / "meta" / "info.json").write_text(json.dumps({"codebase_version": "v3.0", "total_episodes": 5}))
-    args = argparse.Namespace(lerobot_episodes=None, source_revision=None, camera_map=None)
-    shards = lr.shards([str(src)], args, parts=2)
+    shards = lr.shards([str(src)], lr.LeRobotOptions(), parts=2)
     assert [s.options for s in shards] == [{"lerobot_episodes": "0-2"}, {"lerobot_episodes": "3-4"}]
     assert shards[1].label == f"{src} episodes 3-4" and shards[1].inputs == [str(src)]
-    args.lerobot_episodes = "1,3-4"
-    assert [s.options["lerobot_episodes"] for s in lr.shards([str(src)], args, parts=8)] == ["1", "3", "4"]
-    args.lerobot_episodes = "7"
+    some = lr.LeRobotOptions(lerobot_episodes="1,3-4")
+    assert [s.options["lerobot_episodes"] for s in lr.shards([str(src)], some, parts=8)] == ["1", "3", "4"]
     with pytest.raises(ConversionError, match="episodes \\[7\\] do not exist"):
-        lr.shards([str(src)], args, parts=2)
+        lr.shards([str(src)], lr.LeRobotOptions(lerobot_episodes="7"), parts=2)
 
 
 def test_a_task_returns_a_data_error_as_one_line(tmp_path):
@@ -144,12 +150,13 @@ def test_a_task_returns_a_data_error_as_one_line(tmp_path):
     bad.write_bytes(os.urandom(4096))
     out = tmp_path / "staging" / "000000"
     out.parent.mkdir()
-    res = convert_shard("ros", Shard(str(bad), [str(bad)]), {"mapping": None, "images": True}, str(out))
+    options = RosOptions(common=CommonOptions(video=False))
+    res = convert_shard("ros", Shard(str(bad), [str(bad)]), options, str(out))
     assert not res["ok"] and res["attempts"] == 1 and res["label"] == str(bad)
     assert str(bad) in res["error"] and "\n" not in res["error"] and "Traceback" not in res["error"]
     assert not out.exists() and not partial_path(out).exists()
     # The next attempt at the same shard (after a killed worker) counts itself.
-    assert convert_shard("ros", Shard(str(bad), [str(bad)]), {}, str(out))["attempts"] == 2
+    assert convert_shard("ros", Shard(str(bad), [str(bad)]), RosOptions(), str(out))["attempts"] == 2
 
 
 def test_report_lists_failures_and_strict_publishes_nothing(tmp_path, capsys):
@@ -187,7 +194,7 @@ def test_ray_options_need_the_ray_engine(tmp_path, capsys):
 # ── end to end, on a local 2-CPU Ray instance ───────────────────────────
 @pytest.fixture(scope="module")
 def ray_2cpu():
-    from gafdata.ray_engine import start_ray, stop_ray
+    from gaf.ray_engine import start_ray, stop_ray
 
     started = start_ray(None, 2)
     yield
@@ -232,18 +239,18 @@ def _assert_same_dataset(serial: Path, ray: Path) -> None:
 
 @pytest.mark.slow
 def test_ray_pybullet_equals_serial(ray_2cpu, demo_folders, serial_pybullet, tmp_path, capsys, monkeypatch):
-    import gafdata.ray_engine
+    import gaf.ray_engine
 
-    monkeypatch.setattr(gafdata.ray_engine, "TREE_MERGE_FROM", 2)  # the two-level merge: 2 groups of 2 shards
+    monkeypatch.setattr(gaf.ray_engine, "TREE_MERGE_FROM", 2)  # the two-level merge: 2 groups of 2 shards
     joined: list[list[str]] = []
-    real = gafdata.ray_engine.merge_groups
+    real = gaf.ray_engine.merge_groups
 
     def spy(*a):
         roots = real(*a)
         joined.append([r.name for r in roots])
         return roots
 
-    monkeypatch.setattr(gafdata.ray_engine, "merge_groups", spy)
+    monkeypatch.setattr(gaf.ray_engine, "merge_groups", spy)
     out = tmp_path / "ds"
     assert main(["convert", *map(str, demo_folders), "--out", str(out), "--engine", "ray", *PYBULLET_ARGS]) == 0
     err = capsys.readouterr().err
@@ -317,7 +324,7 @@ def _ray_task_pids(root_pid: int) -> list[int]:
 @pytest.mark.slow
 def test_a_task_killed_mid_run_is_retried(demo_folders, serial_pybullet, tmp_path):
     out = tmp_path / "ds"
-    cmd = [sys.executable, "-m", "gafdata.cli", "convert", *map(str, demo_folders), "--out", str(out)]
+    cmd = [sys.executable, "-m", "gaf.cli", "convert", *map(str, demo_folders), "--out", str(out)]
     proc = subprocess.Popen(
         [*cmd, "--engine", "ray", "--workers", "2", *PYBULLET_ARGS],
         cwd=REPO,

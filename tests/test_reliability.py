@@ -31,7 +31,7 @@ from ros_recordings import Scene, write_mapping, write_mcap_ros2, write_rosbag2
 
 from converters.ros.conversion import CameraPlan, InputPlan, _ImageMaker, _inflight_limit, plan_input
 from converters.ros.messages import FrameError, compressed_size
-from gafdata.cli import main
+from gaf.cli import main
 from gafdata.errors import ConversionError, GafDataError, RecordingError
 
 TOKEN = "hf_gafTestToken0123456789abcdef"
@@ -62,7 +62,7 @@ def test_overwrite_never_replaces_an_input_or_a_folder_above_it(tmp_path, capsys
 
 
 def test_overwrite_only_replaces_a_gaf_dataset(tmp_path, capsys):
-    from gafdata.hub import pull_dataset
+    from gaf.hub import pull_dataset
 
     scene = Scene(n_frames=8)
     rec = write_mcap_ros2(scene, tmp_path / "r.mcap")
@@ -119,7 +119,7 @@ def test_jpeg_bomb_is_refused_before_decoding_in_bounded_memory(tmp_path):
     m = write_mapping(scene, tmp_path / "m.yaml")
     code = (
         "import sys\n"
-        "from gafdata.cli import main\n"
+        "from gaf.cli import main\n"
         f"rc = main(['convert', {str(rec)!r}, '--mapping', {str(m)!r}, '--out', {str(tmp_path / 'ds')!r}])\n"
         # VmHWM, not ru_maxrss: Linux carries the forking parent's peak into ru_maxrss across exec, so a
         # large pytest process would be measured instead of this one.
@@ -231,7 +231,7 @@ def save_episode(self, *a, **k):
         os.kill(os.getpid(), signal.SIGKILL)
     return original(self, *a, **k)
 FramePairWriter.save_episode = save_episode
-from gafdata.cli import main
+from gaf.cli import main
 sys.exit(main(sys.argv[1:]))
 """
 
@@ -269,7 +269,7 @@ def test_resume_after_sigkill_never_touches_the_network(tmp_path):
         partial = tmp_path / ".ds.partial"
         info = json.loads((partial / "meta" / "info.json").read_text())
         assert info["total_episodes"] == 1 and not (partial / "meta" / "episodes").exists()
-        resumed = subprocess.run([sys.executable, "-m", "gafdata.cli", *argv], env=env, cwd=REPO,
+        resumed = subprocess.run([sys.executable, "-m", "gaf.cli", *argv], env=env, cwd=REPO,
                                  capture_output=True, text=True, timeout=120)  # fmt: skip
         assert resumed.returncode == 0, resumed.stderr
         assert sentinel.connections == 0
@@ -403,7 +403,7 @@ def hub(tmp_path):
 
 @pytest.mark.parametrize("stalled", [r"^/api/repos/create$", r"^/api/datasets/tester/stalled/commit/"])
 def test_a_stalled_hub_call_times_out(stalled, tiny_png_dataset, hub, monkeypatch):
-    from gafdata.hub import HubError, push_dataset
+    from gaf.hub import HubError, push_dataset
 
     hub.stall("POST", stalled, seconds=30)
     monkeypatch.setenv("GAF_HUB_TIMEOUT", "1")
@@ -420,7 +420,7 @@ def test_a_stalled_hub_call_times_out(stalled, tiny_png_dataset, hub, monkeypatc
 def test_a_stalled_pull_times_out(stalled, tiny_png_dataset, hub, tmp_path, monkeypatch):
     """The API call (``huggingface_hub`` sends it with ``timeout=None``) and the file downloads (their own,
     longer limit, retried on timeouts) both end within ``GAF_HUB_TIMEOUT``, naming the endpoint."""
-    from gafdata.hub import HubError, pull_dataset, push_dataset
+    from gaf.hub import HubError, pull_dataset, push_dataset
 
     push_dataset(tiny_png_dataset, "tester/pulled", contact_sheet=False)
     hub.stall("GET", stalled, seconds=30)
@@ -437,7 +437,7 @@ def test_a_stalled_pull_times_out(stalled, tiny_png_dataset, hub, tmp_path, monk
 
 def test_ctrl_c_stops_a_stalled_push_at_once(tiny_png_dataset, hub):
     hub.stall("PUT", r"^/_lfs/", seconds=60)
-    cmd = [sys.executable, "-m", "gafdata.cli", "push", str(tiny_png_dataset), "--repo-id", "tester/cc",
+    cmd = [sys.executable, "-m", "gaf.cli", "push", str(tiny_png_dataset), "--repo-id", "tester/cc",
            "--no-contact-sheet"]  # fmt: skip
     # As from a terminal: a runner started in the background of a non-interactive shell ignores SIGINT, and
     # a child would inherit that (Python then installs no KeyboardInterrupt handler).

@@ -24,15 +24,12 @@ SMOKE_CUTS = {
                         "--policy.noise_scheduler_type=DDIM", "--policy.num_inference_steps=2"],
 }  # fmt: skip
 
-# Loads the script as a module, replaces the smoke budget's fields given as JSON in argv[2], runs main.
+# Runs the script's code (runpy), replaces the smoke budget's fields given as JSON in argv[2], runs main.
 _RUN_WITH_CUTS = """
-import dataclasses, importlib.util, json, sys
-spec = importlib.util.spec_from_file_location("reproduce", sys.argv[1])
-rp = importlib.util.module_from_spec(spec)
-sys.modules["reproduce"] = rp
-spec.loader.exec_module(rp)
-rp.BUDGETS["smoke"] = dataclasses.replace(rp.BUDGETS["smoke"], **json.loads(sys.argv[2]))
-sys.exit(rp.main(sys.argv[3:]))
+import dataclasses, json, runpy, sys
+rp = runpy.run_path(sys.argv[1], run_name="reproduce")
+rp["BUDGETS"]["smoke"] = dataclasses.replace(rp["BUDGETS"]["smoke"], **json.loads(sys.argv[2]))
+sys.exit(rp["main"](sys.argv[3:]))
 """
 
 

@@ -8,27 +8,21 @@ would (a checkpoint folder, an ``eval_info.json``), so they check what the scrip
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import re
-import sys
+import runpy
 from pathlib import Path
 
 import pytest
 
+from gaf import reproduction, rollouts, stats
+from gaf.reproduction import Reproduction
+
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _load_reproduce():
-    spec = importlib.util.spec_from_file_location("gaf_reproduce", REPO / "scripts" / "reproduce.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["gaf_reproduce"] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-rp = _load_reproduce()
+# The budgets and the report are the script's own (scripts/reproduce.py).
+_script = runpy.run_path(str(REPO / "scripts" / "reproduce.py"), run_name="gaf_reproduce")
+BUDGETS = _script["BUDGETS"]
+write_report = _script["write_report"]
 
 
 # ── statistics ───────────────────────────────────────────────────────────
@@ -39,54 +33,54 @@ rp = _load_reproduce()
     [(0, 10, 0.0, 0.2775), (5, 10, 0.2366, 0.7634), (10, 10, 0.7225, 1.0), (1, 40, 0.0044, 0.1288)],
 )
 def test_wilson_interval_known_values(k, n, lo, hi):
-    got = rp.wilson_interval(k, n)
+    got = stats.wilson_interval(k, n)
     assert got == pytest.approx((lo, hi), abs=1e-4)
 
 
 def test_wilson_interval_edges():
-    assert rp.wilson_interval(0, 0) == (0.0, 1.0)
+    assert stats.wilson_interval(0, 0) == (0.0, 1.0)
     with pytest.raises(ValueError):
-        rp.wilson_interval(3, 2)
+        stats.wilson_interval(3, 2)
     # Narrower with more trials at the same rate.
-    w10 = rp.wilson_interval(5, 10)
-    w40 = rp.wilson_interval(20, 40)
+    w10 = stats.wilson_interval(5, 10)
+    w40 = stats.wilson_interval(20, 40)
     assert w40[1] - w40[0] < w10[1] - w10[0]
 
 
 def test_mcnemar_exact_known_values():
     # 1 vs 9 discordant pairs: 2 * (C(10,0) + C(10,1)) / 2^10.
-    assert rp.mcnemar_exact(1, 9) == pytest.approx(22 / 1024)
-    assert rp.mcnemar_exact(9, 1) == pytest.approx(22 / 1024)
-    assert rp.mcnemar_exact(0, 5) == pytest.approx(2 / 32)
-    assert rp.mcnemar_exact(3, 3) == 1.0
-    assert rp.mcnemar_exact(0, 0) == 1.0
+    assert stats.mcnemar_exact(1, 9) == pytest.approx(22 / 1024)
+    assert stats.mcnemar_exact(9, 1) == pytest.approx(22 / 1024)
+    assert stats.mcnemar_exact(0, 5) == pytest.approx(2 / 32)
+    assert stats.mcnemar_exact(3, 3) == 1.0
+    assert stats.mcnemar_exact(0, 0) == 1.0
     # 0 vs 6: 2 / 64 = 0.03125, the smallest count that can reach p < 0.05.
-    assert rp.mcnemar_exact(0, 6) == pytest.approx(0.03125)
+    assert stats.mcnemar_exact(0, 6) == pytest.approx(0.03125)
 
 
 def test_fisher_exact_known_values():
     # Fisher's tea-tasting table [[3, 1], [1, 3]]: two-sided p = 34 / 70.
-    assert rp.fisher_exact(3, 4, 1, 4) == pytest.approx(34 / 70)
+    assert stats.fisher_exact(3, 4, 1, 4) == pytest.approx(34 / 70)
     # [[8, 2], [1, 5]]: tables at least as extreme, x in {0, 1, 8, 9}, sum to 0.0349650...
-    assert rp.fisher_exact(8, 10, 1, 6) == pytest.approx(0.034965034965, rel=1e-9)
-    assert rp.fisher_exact(0, 40, 0, 40) == 1.0
-    assert rp.fisher_exact(10, 10, 0, 10) == pytest.approx(2 / 184756)
+    assert stats.fisher_exact(8, 10, 1, 6) == pytest.approx(0.034965034965, rel=1e-9)
+    assert stats.fisher_exact(0, 40, 0, 40) == 1.0
+    assert stats.fisher_exact(10, 10, 0, 10) == pytest.approx(2 / 184756)
 
 
 def test_paired_comparison_pairs_by_seed():
     a = {"successes": [True, True, False, True], "seeds": [1, 2, 3, 4]}
     b = {"successes": [False, True, True, False], "seeds": [4, 2, 3, 1]}
-    t = rp.paired_comparison(a, b)
+    t = stats.paired_comparison(a, b)
     # seed 1: a only, seed 2: both, seed 3: b? a False, b (seed 3) True -> b only; seed 4: a only.
     assert (t["n_paired"], t["a_only"], t["b_only"]) == (4, 2, 1)
-    assert t["p_mcnemar"] == pytest.approx(rp.mcnemar_exact(2, 1))
-    assert t["p_fisher"] == pytest.approx(rp.fisher_exact(3, 4, 2, 4))
+    assert t["p_mcnemar"] == pytest.approx(stats.mcnemar_exact(2, 1))
+    assert t["p_fisher"] == pytest.approx(stats.fisher_exact(3, 4, 2, 4))
 
 
 def test_format_rate_shows_k_n_rate_and_interval():
-    assert rp.format_rate({"successes": [True] * 5 + [False] * 5}) == "5/10 (50 %, 95 % CI 24–76)"
-    assert rp.format_rate({"successes": [False] * 10}) == "0/10 (0 %, 95 % CI 0–28)"
-    assert rp.format_rate(None) == "–"
+    assert stats.format_rate({"successes": [True] * 5 + [False] * 5}) == "5/10 (50 %, 95 % CI 24–76)"
+    assert stats.format_rate({"successes": [False] * 10}) == "0/10 (0 %, 95 % CI 0–28)"
+    assert stats.format_rate(None) == "–"
 
 
 # ── command lines ────────────────────────────────────────────────────────
@@ -100,7 +94,7 @@ def _flag(cmd: list[str], name: str) -> str | None:
 
 def _dry_runner(tmp_path: Path, budget: str, monkeypatch):
     """A Runner whose steps only record their command and leave the file the real step leaves."""
-    runner = rp.Runner(budget, tmp_path / budget, fresh=True, figdir=tmp_path / "fig")
+    runner = Reproduction(budget, BUDGETS[budget], tmp_path / budget, fresh=True, figdir=tmp_path / "fig")
     calls: list[tuple[str, list[str]]] = []
 
     def sh(name: str, cmd: list[str]) -> None:
@@ -128,7 +122,7 @@ def _dry_runner(tmp_path: Path, budget: str, monkeypatch):
                 "seeds": list(seeds), "clipped_steps": [0] * len(seeds)}  # fmt: skip
 
     monkeypatch.setattr(runner, "sh", sh)
-    monkeypatch.setattr(rp, "reference_rollouts", reference)
+    monkeypatch.setattr(reproduction, "reference_rollouts", reference)
     return runner, calls, refs
 
 
@@ -146,7 +140,7 @@ def test_every_arm_trains_with_the_same_steps_rate_and_warmup_fraction(tmp_path,
     assert None not in warmup.values() and len(set(warmup.values())) == 1, warmup
     assert None not in lr.values() and len(set(lr.values())) == 1, lr
     assert _flag(acting["diffusion"], "policy.scheduler_name") == "cosine"
-    b = rp.BUDGETS[budget]
+    b = BUDGETS[budget]
     for cmd in trains.values():  # the world model too: the same warm-up fraction of its own steps
         n, w = int(_flag(cmd, "steps")), int(_flag(cmd, "policy.scheduler_warmup_steps"))
         assert w == max(1, round(b.warmup_fraction * n)), cmd
@@ -161,12 +155,12 @@ def test_cpu_budget_evaluates_every_arm_on_the_same_40_unseen_seeds(tmp_path, mo
     starts = {int(_flag(c, "seed")) for c in evals.values()}
     counts = {int(_flag(c, "eval.n_episodes")) for c in evals.values()}
     assert len(starts) == 1 and len(counts) == 1 and counts.pop() >= 40
-    b = rp.BUDGETS["cpu"]
-    seeds = rp.eval_seed_range(b)
+    b = BUDGETS["cpu"]
+    seeds = reproduction.eval_seed_range(b)
     assert seeds.start == starts.pop() and len(seeds) >= 40
     train_seeds = {int(c[c.index("--seed") + 1]) for n, c in calls if n.startswith("sim_train")}
-    assert train_seeds == {rp.TRAIN_SEED0}
-    assert not set(seeds) & set(range(rp.TRAIN_SEED0, rp.TRAIN_SEED0 + b.demos))
+    assert train_seeds == {rollouts.TRAIN_SEED0}
+    assert not set(seeds) & set(range(rollouts.TRAIN_SEED0, rollouts.TRAIN_SEED0 + b.demos))
     assert {k for _, k, _ in refs} == {"hold_still", "random"} and all(s == seeds for *_, s in refs)
     for m in ("diffusion", "gaf_no_world_model", "gaf_init_action", "gaf", "hold_still", "random"):
         assert res[m]["seeds"] == list(seeds), m
@@ -178,10 +172,10 @@ def test_cpu_budget_evaluates_every_arm_on_the_same_40_unseen_seeds(tmp_path, mo
 
 
 def test_eval_seeds_must_not_meet_demo_seeds():
-    b = rp.BUDGETS["cpu"]
-    too_many = rp.Budget(**{**b.__dict__, "demos": rp.EVAL_SEED0 + 1})
+    b = BUDGETS["cpu"]
+    too_many = reproduction.Budget(**{**b.__dict__, "demos": rollouts.EVAL_SEED0 + 1})
     with pytest.raises(ValueError, match="demos' seeds"):
-        rp.eval_seed_range(too_many)
+        reproduction.eval_seed_range(too_many)
 
 
 def test_report_shows_rates_with_intervals_and_p_values(tmp_path, monkeypatch):
@@ -189,7 +183,7 @@ def test_report_shows_rates_with_intervals_and_p_values(tmp_path, monkeypatch):
     cell = runner.per_task("push_button")
     report = {"errors": {}, "seconds": 60.0, "success": {"push_button": cell}}
     path = tmp_path / "results.md"
-    rp.write_report(report, runner, path, "python scripts/reproduce.py --budget cpu")
+    write_report(report, runner, path, "python scripts/reproduce.py --budget cpu")
     text = path.read_text()
     assert "| GAF (full) | 14/40 (35 %, 95 % CI 22–50) |" in text
     assert "| reference: hold still (current EE pose) | 0/40 (0 %, 95 % CI 0–9) |" in text
@@ -205,14 +199,14 @@ def test_report_shows_rates_with_intervals_and_p_values(tmp_path, monkeypatch):
 
 
 def test_reference_rollouts_run_the_env_on_the_given_seeds():
-    seeds = range(rp.EVAL_SEED0, rp.EVAL_SEED0 + 2)
-    hold = rp.reference_rollouts("push_button", "hold_still", seeds, 4, 32)
+    seeds = range(rollouts.EVAL_SEED0, rollouts.EVAL_SEED0 + 2)
+    hold = rollouts.reference_rollouts("push_button", "hold_still", seeds, 4, 32)
     assert hold["n_episodes"] == 2 and hold["seeds"] == list(seeds)
     assert hold["successes"] == [False, False] and hold["clipped_steps"] == [0, 0]
-    rnd = rp.reference_rollouts("push_button", "random", seeds, 4, 32)
+    rnd = rollouts.reference_rollouts("push_button", "random", seeds, 4, 32)
     assert rnd["n_episodes"] == 2 and rnd["clipped_steps"] == [0, 0]  # drawn inside the box
     with pytest.raises(ValueError, match="hold_still or random"):
-        rp.reference_rollouts("push_button", "expert", seeds, 4, 32)
+        rollouts.reference_rollouts("push_button", "expert", seeds, 4, 32)
 
 
 @pytest.mark.slow
@@ -222,14 +216,14 @@ def test_evaluate_reads_what_lerobot_eval_writes(tmp_path):
 
     import test_env_gaf  # registers --policy.type=gafexpert in this process
 
-    seeds = range(rp.EVAL_SEED0, rp.EVAL_SEED0 + 2)
+    seeds = range(rollouts.EVAL_SEED0, rollouts.EVAL_SEED0 + 2)
     test_env_gaf._lerobot_eval(tmp_path, "push_button", len(seeds), seeds.start)
-    runner = rp.Runner("smoke", tmp_path / "w", fresh=True, figdir=tmp_path / "fig")
+    runner = Reproduction("smoke", BUDGETS["smoke"], tmp_path / "w", fresh=True, figdir=tmp_path / "fig")
     shutil.move(tmp_path / "eval_push_button", tmp_path / "w" / "eval" / "expert")
     res = runner.evaluate("expert", tmp_path / "unused", "push_button", seeds, [])
     assert res["successes"] == [True, True] and res["n_episodes"] == 2 and res["pc_success"] == 100.0
     assert res["seeds"] == list(seeds) and res["clipped_steps"] == [0, 0]
-    assert rp.format_rate(res) == "2/2 (100 %, 95 % CI 34–100)"
+    assert stats.format_rate(res) == "2/2 (100 %, 95 % CI 34–100)"
 
 
 def test_spatial_rolls_each_arm_out_at_every_grid_position(tmp_path, monkeypatch):
@@ -250,7 +244,7 @@ def test_spatial_rolls_each_arm_out_at_every_grid_position(tmp_path, monkeypatch
     assert len(placements) == 4 and all(p.endswith(",nan") for p in placements)
     assert sorted(c["method"] for c in sp["cells"]) == ["diffusion"] * 4 + ["gaf"] * 4
     report = {"errors": {}, "seconds": 1.0, "spatial": sp}
-    rp.write_report(report, runner, tmp_path / "results.md", "python scripts/reproduce.py --budget smoke")
+    write_report(report, runner, tmp_path / "results.md", "python scripts/reproduce.py --budget smoke")
     text = (tmp_path / "results.md").read_text()
     assert "## Spatial generalisation: push_button" in text and "- gaf: 4/4 grid positions succeeded" in text
     assert (tmp_path / "results" / "spatial.png").is_file()

@@ -28,7 +28,7 @@ from ros_recordings import (
 from converters.ros.conversion import plan_input
 from converters.ros.mapping import mapping_from_dict
 from converters.ros.messages import parse_pose
-from gafdata.cli import main
+from gaf.cli import main
 from gafdata.errors import GafDataError
 from gafdata.geometry import invert_transform
 

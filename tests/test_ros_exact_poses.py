@@ -20,7 +20,7 @@ from ros_recordings import Scene, capture_index, write_rosbag1, write_rosbag2
 
 from converters.ros.conversion import plan_input
 from converters.ros.poses import T_BODY_FROM_OPTICAL
-from gafdata.cli import main
+from gaf.cli import main
 from gafdata.geometry import invert_transform, matrix_to_pose, pose_to_matrix
 from gafdata.reader import GafDataset
 from gafdata.validate import validate_dataset
@@ -182,9 +182,8 @@ def test_rerun_refuses_a_kept_partial_without_resume_or_force(tmp_path, capsys):
 
 # ── one gripper convention without a gripper: open ──
 def test_without_a_gripper_both_paths_write_open(tmp_path):
-    import argparse
-
-    from converters.lerobot.pipeline import _gripper_from_args
+    from converters.lerobot.options import LeRobotOptions
+    from converters.lerobot.pose import gripper_from_options
     from gafdata.profile import NO_GRIPPER_OPENING
 
     scene = MonoScene(n_frames=6, tf=False, ee_pose="transform")
@@ -194,7 +193,7 @@ def test_without_a_gripper_both_paths_write_open(tmp_path):
     plan = plan_input(str(rec), str(_write(tmp_path, "m", m)), {})
     (ep,) = plan.episodes
     np.testing.assert_array_equal(ep.state[:, 7], 1.0)  # open, never 0 (closed)
-    lerobot = _gripper_from_args(argparse.Namespace(gripper="none"), None, 9, "observation.state")
+    lerobot = gripper_from_options(LeRobotOptions(gripper="none"), None, 9, "observation.state")
     assert lerobot is not None
     np.testing.assert_array_equal(lerobot.opening(np.zeros((3, 9)), "src"), [NO_GRIPPER_OPENING] * 3)
     assert NO_GRIPPER_OPENING == 1.0

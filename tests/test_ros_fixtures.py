@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from converters.ros.sources import open_recording
-from gafdata.cli import main
+from gaf.cli import main
 
 SHARED = Path(__file__).parents[2] / "shared" / "fixtures" / "recordings"
 pytestmark = pytest.mark.skipif(not SHARED.is_dir(), reason="shared/fixtures/recordings is not checked out")

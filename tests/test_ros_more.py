@@ -180,8 +180,8 @@ def test_copy_keeps_recorded_jpeg_and_reencodes_the_rest():
 @pytest.mark.slow
 @pytest.mark.parametrize("vcodec", [None, "h264", "av1"])
 def test_convert_stores_video_and_records_its_codec(vcodec, tmp_path):
+    from gaf.cli import main
     from gafdata import FramePairs
-    from gafdata.cli import main
     from gafdata.validate import validate_dataset
 
     scene = Scene(n_frames=20, markers=[0, 10])  # two episodes: LeRobot appends the second to each video

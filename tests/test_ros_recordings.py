@@ -28,7 +28,7 @@ from ros_recordings import (
 
 from converters.ros.conversion import iter_frames, plan_input
 from converters.ros.mapping import mapping_from_dict
-from gafdata.cli import main
+from gaf.cli import main
 from gafdata.errors import GafDataError
 
 

@@ -360,3 +360,52 @@ def test_mapping_validation_messages():
             mapping_from_dict(bad, where="m.yaml")
     assert camera_name("/cam/front/image_raw/compressed") == "cam_front"
     assert mapping_from_dict(ok.to_dict()).to_dict() == ok.to_dict()
+
+
+# ── the container registry and the converter's options ──────────────────
+def test_one_container_registry_serves_detect_open_and_the_help(tmp_path):
+    import converters.ros as ros
+    from converters.ros.sources import CONTAINERS, READERS, RECORDING_SUFFIXES, container_names, open_recording
+    from gafdata.errors import RecordingError
+
+    assert RECORDING_SUFFIXES == (".mcap", ".bag", ".db3")
+    assert all(c.storage in READERS for c in CONTAINERS.values())
+    assert container_names() == ".mcap, .bag, .db3 or a ROS 2 bag folder"
+    assert container_names() in ros.DESCRIPTION
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    assert not ros.detect([str(bag)])
+    (bag / "metadata.yaml").write_text("")
+    assert ros.detect([str(bag), str(tmp_path / "a.MCAP"), str(tmp_path / "b.db3"), str(tmp_path / "c.bag")])
+    assert not ros.detect([]) and not ros.detect([str(tmp_path / "x.yaml")])
+    (tmp_path / "x.txt").write_text("")
+    with pytest.raises(RecordingError, match=r"'\.txt' \(expected \.mcap, \.bag, \.db3 or a bag folder\)"):
+        open_recording(tmp_path / "x.txt")
+    (tmp_path / "plain").mkdir()
+    with pytest.raises(RecordingError, match=r"without metadata\.yaml is not a ROS 2 bag; .* its \.db3/\.mcap files"):
+        open_recording(tmp_path / "plain")
+
+
+def test_ros_options_come_from_the_command_line_and_are_checked():
+    import argparse
+    from pathlib import Path
+
+    from converters.ros import RosOptions
+    from converters.ros.cli import add_arguments, options_from_args
+
+    p = argparse.ArgumentParser()
+    for flag in ("--dt-frames", "--workers"):
+        p.add_argument(flag, type=int, default=None)
+    for flag in ("--images", "--overwrite", "--resume"):
+        p.add_argument(flag, action="store_true")
+    add_arguments(p.add_argument_group("ros"))
+    o = options_from_args(p.parse_args(["--mapping", "m.yaml", "--fps", "5", "--dt-frames", "4", "--images"]))
+    assert (o.mapping, o.fps, o.task, o.vcodec) == (Path("m.yaml"), 5, None, "copy")
+    assert (o.common.video, o.common.workers, o.overrides()) == (False, 1, {"fps": 5, "dt_frames": 4, "task": None})
+    assert options_from_args(p.parse_args([])).mapping is None
+    with pytest.raises(SystemExit):
+        p.parse_args(["--fps", "0"])
+    with pytest.raises(ValueError, match="vcodec"):
+        RosOptions(vcodec="mjpeg")
+    with pytest.raises(ValueError, match="fps"):
+        RosOptions(fps=0)

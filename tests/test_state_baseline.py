@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
-import sys
+import runpy
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-import state_baseline
+#: The script's functions, run by runpy (scripts are not a package).
+state_baseline = SimpleNamespace(
+    **runpy.run_path(str(Path(__file__).resolve().parents[1] / "scripts" / "state_baseline.py"))
+)
 
 
 def _dataset(root: Path, episodes: int = 6, frames: int = 20) -> None:

@@ -13,7 +13,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from gafdata.cli import main
+from gaf.cli import main
 from gafdata.errors import NotADatasetError, ProfileError
 from gafdata.validate import validate_dataset
 

@@ -30,9 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from gafdata.calibration import resize_K
 from gafdata.errors import ConversionError
 from gafdata.geometry import intrinsics, invert_transform, is_rigid
+from gafdata.profile import resize_K
 
 
 @dataclass

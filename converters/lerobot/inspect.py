@@ -12,12 +12,7 @@ from typing import Any
 
 from converters.lerobot.calibration import calibration_from_info
 from gafdata.errors import GafDataError, NotADatasetError
-
-
-def is_lerobot_folder(path: str | Path) -> bool:
-    """A folder with ``meta/info.json`` that gaf did not write (no ``meta/gaf.json``)."""
-    p = Path(path)
-    return p.is_dir() and (p / "meta" / "info.json").is_file() and not (p / "meta" / "gaf.json").is_file()
+from gafdata.profile import STATE_KEY
 
 
 def inspect_lerobot(path: str | Path) -> dict[str, Any]:
@@ -52,7 +47,7 @@ def inspect_lerobot(path: str | Path) -> dict[str, Any]:
                 **({"calibration_problem": problem} if problem else {}),
             }
         )
-    state = features.get("observation.state") or {}
+    state = features.get(STATE_KEY) or {}
     return {
         "kind": "lerobot",
         "path": str(root),

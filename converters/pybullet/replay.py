@@ -21,6 +21,7 @@ from __future__ import annotations
 import itertools
 import json
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -205,7 +206,7 @@ class ReplayRobot:
     """The robot of a replayed scene, as the manifest's ``robot`` block describes it."""
 
     def __init__(self, bc, body: int, cfg: dict[str, Any], where: str):
-        from converters.pybullet.scene import joint_index, link_index
+        from gafsim.scene import joint_index, link_index
 
         self.bc, self.body = bc, body
         links, joints = link_index(bc, body), joint_index(bc, body)
@@ -280,7 +281,7 @@ def frame_rows(
 
 def check_episode(manifest_path: Path, m: dict[str, Any]) -> None:
     """Fail early (before any rendering) on a missing URDF or a damaged or short state log."""
-    from converters.pybullet.scene import resolve_urdf
+    from gafsim.scene import resolve_urdf
 
     for b in m["bodies"]:
         resolve_urdf(b["urdf"], manifest_path.parent, f"{manifest_path}: body {b['name']!r}")
@@ -295,6 +296,118 @@ def check_episode(manifest_path: Path, m: dict[str, Any]) -> None:
     )
 
 
+def _rig(m: dict[str, Any], cameras: list[str] | None, size: tuple[int, int] | None, where: str) -> list[Any]:
+    """The manifest's camera rig (or the default one), cut to ``cameras`` and resized to ``size`` (W, H) px."""
+    from gafsim.cameras import CameraConfig, default_rig
+
+    cams = [CameraConfig.from_json(c) for c in m["cameras"]] if m.get("cameras") else default_rig()
+    if cameras:
+        unknown = [c for c in cameras if c not in {x.name for x in cams}]
+        if unknown:
+            raise ConversionError(f"{where}: cameras {unknown} are not in the manifest's rig {[c.name for c in cams]}")
+        cams = [c for c in cams if c.name in cameras]
+    if size is not None:
+        for c in cams:
+            c.width, c.height = size
+    return cams
+
+
+def _load_bodies(
+    bc: Any, m: dict[str, Any], base_dir: Path, log: GenericRobotLog, where: str
+) -> tuple[dict[str, int], dict[str, dict[str, np.ndarray]]]:
+    """Load the manifest's bodies: their PyBullet ids and their log rows (:meth:`GenericRobotLog.body`), by name."""
+    from gafsim.scene import BodySpec, load_body
+
+    uids: dict[str, int] = {}
+    rows: dict[str, dict[str, np.ndarray]] = {}
+    for b in m["bodies"]:
+        spec = BodySpec(
+            b["name"],
+            b["urdf"],
+            tuple(b.get("base_position", (0, 0, 0))),
+            tuple(b.get("base_orientation", (0, 0, 0, 1))),
+            bool(b.get("fixed_base", True)),
+            float(b.get("global_scaling", 1.0)),
+            dict(b.get("joint_positions", {})),
+        )
+        uids[b["name"]] = load_body(bc, spec, base_dir, where)
+        rows[b["name"]] = log.body(int(b["log_object_id"]))
+    return uids, rows
+
+
+class _Scene:
+    """The replayed bodies: put every one where the log has it at a frame's time."""
+
+    def __init__(self, bc: Any, uids: dict[str, int], rows: dict[str, dict[str, np.ndarray]], log: GenericRobotLog):
+        from gafsim.scene import movable_joints
+
+        self.bc, self.uids, self.rows, self.log = bc, uids, rows, log
+        self.movable = {n: movable_joints(bc, u) for n, u in uids.items()}
+        self.initial = {
+            n: (bc.getBasePositionAndOrientation(u), [bc.getJointState(u, j)[0] for j in self.movable[n]])
+            for n, u in uids.items()
+        }
+
+    def set_time(self, t: float) -> None:
+        """Pose every body as the log has it at ``t`` s (``-inf``: the manifest's initial state, frame 0)."""
+        for name, uid in self.uids.items():
+            js = self.movable[name]
+            if not np.isfinite(t):  # frame 0: the initial state of the manifest
+                (pos, orn), qs = self.initial[name]
+            else:
+                r = self.rows[name]
+                i = min(int(np.searchsorted(r["time"], t - 1e-9)), len(r["time"]) - 1)
+                pos, orn = r["pos"][i].tolist(), r["orn"][i].tolist()
+                if len(js) > self.log.max_dof:
+                    raise RecordingError(
+                        f"{self.log.path}: body {name!r} has {len(js)} joints but the log keeps "
+                        f"{self.log.max_dof}; record with maxLogDof >= {len(js)}"
+                    )
+                qs = [float(v) for v in r["q"][i, : len(js)]]
+            self.bc.resetBasePositionAndOrientation(uid, pos, orn)
+            for j, q in zip(js, qs, strict=True):
+                self.bc.resetJointState(uid, j, q)
+
+
+def _render_frames(scene: _Scene, robot: ReplayRobot, cams: list[Any], t_frames: np.ndarray) -> dict[str, np.ndarray]:
+    """Render every camera at every frame time ``t_frames (F,)`` s: ``images``, ``masks``, ``K``,
+    ``T_cam_from_world`` and ``state`` (shapes in :func:`replay_episode`)."""
+    from gafsim.cameras import render
+
+    F, C = len(t_frames), len(cams)
+    H, W = cams[0].height, cams[0].width
+    out = {
+        "images": np.zeros((F, C, H, W, 3), np.uint8),
+        "masks": np.zeros((F, C, H, W), bool),
+        "K": np.zeros((F, C, 3, 3)),
+        "T_cam_from_world": np.zeros((F, C, 4, 4)),
+        "state": np.zeros((F, 8)),
+    }
+    for f, t in enumerate(t_frames):
+        scene.set_time(t)
+        out["state"][f] = robot.state()
+        rendered = render(scene.bc, cams, robot)
+        for c_i, cam in enumerate(cams):
+            e = rendered[cam.name]
+            out["images"][f, c_i] = e["image"]
+            out["masks"][f, c_i] = e["mask"]
+            out["K"][f, c_i] = e["K"]
+            out["T_cam_from_world"][f, c_i] = e["T_cam_from_world"]
+    return out
+
+
+def _episode_action(m: dict[str, Any], state: np.ndarray) -> np.ndarray:
+    """``action (F, 8)``: the manifest's commands, else the next frame's EE pose; quaternions normalised."""
+    F = len(state)
+    cmds = np.asarray(m.get("commands") or [], dtype=np.float64).reshape(-1, 8) if m.get("commands") else None
+    if cmds is not None and len(cmds) >= F:
+        action = cmds[:F].copy()
+    else:  # demos without commands: the next frame's EE pose is the target
+        action = np.concatenate([state[1:], state[-1:]], 0)
+    action[:, 3:7] /= np.linalg.norm(action[:, 3:7], axis=-1, keepdims=True)
+    return action
+
+
 def replay_episode(
     manifest_path: str | Path, cameras: list[str] | None = None, size: tuple[int, int] | None = None
 ) -> dict[str, Any]:
@@ -304,101 +417,28 @@ def replay_episode(
     ``T_cam_from_world (F, C, 4, 4)``, ``state (F, 8)``, ``action (F, 8)``, ``cameras`` (configs as
     JSON), ``task`` (the instruction) and ``source_id``.
     """
-    from converters.pybullet.cameras import CameraConfig, default_rig, render
-    from converters.pybullet.scene import BodySpec, connect, disconnect, link_index, load_body, movable_joints
+    from gafsim.scene import connect, disconnect, link_index
 
     mpath = Path(manifest_path)
     m = load_manifest(mpath)
-    base_dir = mpath.parent
     where = str(mpath)
-    log = read_generic_robot_log(base_dir / m["log"]["file"])
-    cams = [CameraConfig.from_json(c) for c in m["cameras"]] if m.get("cameras") else default_rig()
-    if cameras:
-        unknown = [c for c in cameras if c not in {x.name for x in cams}]
-        if unknown:
-            raise ConversionError(
-                f"{where}: cameras {unknown} are not in the manifest's rig {[c.name for c in cams]}"
-            )
-        cams = [c for c in cams if c.name in cameras]
-    if size is not None:
-        for c in cams:
-            c.width, c.height = size
-    fps = float(m["fps"])
+    log = read_generic_robot_log(mpath.parent / m["log"]["file"])
+    cams = _rig(m, cameras, size, where)
     bc = connect()
     try:
-        uids: dict[str, int] = {}
-        rows: dict[str, dict[str, np.ndarray]] = {}
-        for b in m["bodies"]:
-            spec = BodySpec(
-                b["name"],
-                b["urdf"],
-                tuple(b.get("base_position", (0, 0, 0))),
-                tuple(b.get("base_orientation", (0, 0, 0, 1))),
-                bool(b.get("fixed_base", True)),
-                float(b.get("global_scaling", 1.0)),
-                dict(b.get("joint_positions", {})),
-            )
-            uids[b["name"]] = load_body(bc, spec, base_dir, where)
-            rows[b["name"]] = log.body(int(b["log_object_id"]))
+        uids, rows = _load_bodies(bc, m, mpath.parent, log, where)
         robot = ReplayRobot(bc, uids[m["robot"]["body"]], m["robot"], where)
         for c in cams:
             if c.attach_link is not None and c.attach_link not in link_index(bc, robot.body):
-                raise ConversionError(
-                    f"{where}: camera {c.name!r} rides on {c.attach_link!r}, not a link of the robot"
-                )
+                raise ConversionError(f"{where}: camera {c.name!r} rides on {c.attach_link!r}, not a link of the robot")
         ref = rows[m["robot"]["body"]]
         hz = float(m.get("physics_hz", 240))
-        sel = frame_rows(ref["time"], fps, hz, m.get("num_frames"), str(log.path))
+        sel = frame_rows(ref["time"], float(m["fps"]), hz, m.get("num_frames"), str(log.path))
         t_frames = np.where(sel < 0, -np.inf, ref["time"][np.maximum(sel, 0)])
-        movable = {n: movable_joints(bc, u) for n, u in uids.items()}
-        initial = {
-            n: (bc.getBasePositionAndOrientation(u), [bc.getJointState(u, j)[0] for j in movable[n]])
-            for n, u in uids.items()
-        }
-        F, C = len(sel), len(cams)
-        H, W = cams[0].height, cams[0].width
-        out = {
-            "images": np.zeros((F, C, H, W, 3), np.uint8),
-            "masks": np.zeros((F, C, H, W), bool),
-            "K": np.zeros((F, C, 3, 3)),
-            "T_cam_from_world": np.zeros((F, C, 4, 4)),
-            "state": np.zeros((F, 8)),
-        }
-        for f, t in enumerate(t_frames):
-            for name, uid in uids.items():
-                js = movable[name]
-                if not np.isfinite(t):  # frame 0: the initial state of the manifest
-                    (pos, orn), qs = initial[name]
-                else:
-                    r = rows[name]
-                    i = min(int(np.searchsorted(r["time"], t - 1e-9)), len(r["time"]) - 1)
-                    pos, orn = r["pos"][i].tolist(), r["orn"][i].tolist()
-                    if len(js) > log.max_dof:
-                        raise RecordingError(
-                            f"{log.path}: body {name!r} has {len(js)} joints but the log keeps "
-                            f"{log.max_dof}; record with maxLogDof >= {len(js)}"
-                        )
-                    qs = [float(v) for v in r["q"][i, : len(js)]]
-                bc.resetBasePositionAndOrientation(uid, pos, orn)
-                for j, q in zip(js, qs, strict=True):
-                    bc.resetJointState(uid, j, q)
-            out["state"][f] = robot.state()
-            rendered = render(bc, cams, robot)
-            for c_i, cam in enumerate(cams):
-                e = rendered[cam.name]
-                out["images"][f, c_i] = e["image"]
-                out["masks"][f, c_i] = e["mask"]
-                out["K"][f, c_i] = e["K"]
-                out["T_cam_from_world"][f, c_i] = e["T_cam_from_world"]
+        out = _render_frames(_Scene(bc, uids, rows, log), robot, cams, t_frames)
     finally:
         disconnect(bc)
-    cmds = np.asarray(m.get("commands") or [], dtype=np.float64).reshape(-1, 8) if m.get("commands") else None
-    if cmds is not None and len(cmds) >= F:
-        action = cmds[:F].copy()
-    else:  # demos without commands: the next frame's EE pose is the target
-        action = np.concatenate([out["state"][1:], out["state"][-1:]], 0)
-    action[:, 3:7] /= np.linalg.norm(action[:, 3:7], axis=-1, keepdims=True)
-    out["action"] = action
+    out["action"] = _episode_action(m, out["state"])
     out["cameras"] = [c.to_json() for c in cams]
     out["task"] = str(m.get("instruction") or m.get("task") or "")
     out["source_id"] = episode_source_id(mpath)
@@ -410,8 +450,72 @@ def episode_source_id(manifest_path: str | Path) -> str:
     return str(Path(manifest_path).parent.resolve())
 
 
-def _replay_job(job: tuple[str, list[str] | None, tuple[int, int] | None]) -> dict[str, Any]:
+_Job = tuple[str, list[str] | None, tuple[int, int] | None]  # replay_episode's arguments
+
+
+def _replay_job(job: _Job) -> dict[str, Any]:
     return replay_episode(*job)
+
+
+def _replayed(todo: list[_Job], workers: int) -> Iterator[dict[str, Any]]:
+    """:func:`replay_episode` of every job, in order; with ``workers`` > 1 in as many spawned processes
+    (at most ``workers + 1`` episodes replayed ahead of the writer)."""
+    if workers <= 1 or len(todo) < 2:
+        for j in todo:
+            yield replay_episode(*j)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn")) as ex:
+        pending = [ex.submit(_replay_job, j) for j in todo[: workers + 1]]
+        nxt = len(pending)
+        while pending:
+            res = pending.pop(0).result()
+            if nxt < len(todo):
+                pending.append(ex.submit(_replay_job, todo[nxt]))
+                nxt += 1
+            yield res
+
+
+def _check_demos(inputs: list[str]) -> tuple[list[Path], list[dict[str, Any]], float, bool]:
+    """The demos' manifests, their contents, their one fps and whether they share one camera rig;
+    every episode's URDFs and log checked before any rendering starts."""
+    from gafsim.cameras import CameraConfig
+
+    manifests = require_manifests(inputs)
+    metas = [load_manifest(mp) for mp in manifests]
+    fps_set = {float(m["fps"]) for m in metas}
+    if len(fps_set) > 1:
+        raise ConversionError(f"{inputs[0]}: the demos have different fps {sorted(fps_set)}; convert them apart")
+    for mp, m in zip(manifests, metas, strict=True):
+        check_episode(mp, m)
+    rigs = []
+    for m in metas:
+        cams = [CameraConfig.from_json(c) for c in m["cameras"]] if m.get("cameras") else None
+        rigs.append(json.dumps([c.to_json() for c in cams]) if cams else "default")
+    return manifests, metas, fps_set.pop(), len(set(rigs)) == 1
+
+
+def _write_episode(writer: Any, ep: dict[str, Any], names: list[str], masks: bool, bar: Any) -> None:
+    """Add one replayed episode's frames (cameras ``names``, in the dataset's order) and save it."""
+    if [c["name"] for c in ep["cameras"]] != names:
+        raise ConversionError(
+            f"{ep['source_id']}: its cameras differ from the first episode's; "
+            "convert demos with one camera rig together"
+        )
+    for f in range(len(ep["state"])):
+        writer.add_frame(
+            images={n: ep["images"][f, i] for i, n in enumerate(names)},
+            K={n: ep["K"][f, i] for i, n in enumerate(names)},
+            T_cam_from_world={n: ep["T_cam_from_world"][f, i] for i, n in enumerate(names)},
+            state=ep["state"][f],
+            action=ep["action"][f],
+            task=ep["task"],
+            masks={n: ep["masks"][f, i] for i, n in enumerate(names)} if masks else None,
+        )
+        bar.update()
+    writer.save_episode(source_id=ep["source_id"])
 
 
 def convert_demos(
@@ -435,54 +539,18 @@ def convert_demos(
     """
     from tqdm import tqdm
 
-    from converters.pybullet.cameras import CameraConfig
     from gafdata.disk import estimate_bytes
     from gafdata.profile import DEFAULT_DT_FRAMES, CameraSpec
     from gafdata.writer import FramePairWriter, source_inputs
 
-    manifests = require_manifests(inputs)
-    metas = [load_manifest(mp) for mp in manifests]
-    fps_set = {float(m["fps"]) for m in metas}
-    if len(fps_set) > 1:
-        raise ConversionError(
-            f"{inputs[0]}: the demos have different fps {sorted(fps_set)}; convert them apart"
-        )
-    fps = fps_set.pop()
-    # Check URDFs and logs of every episode before any rendering starts.
-    for mp, m in zip(manifests, metas, strict=True):
-        check_episode(mp, m)
-    rigs = []
-    for m in metas:
-        cams = [CameraConfig.from_json(c) for c in m["cameras"]] if m.get("cameras") else None
-        rigs.append(json.dumps([c.to_json() for c in cams]) if cams else "default")
-    same_rig = len(set(rigs)) == 1
-    jobs = [(str(mp), cameras, size) for mp in manifests]
+    manifests, metas, fps, same_rig = _check_demos(inputs)
+    jobs: list[_Job] = [(str(mp), cameras, size) for mp in manifests]
     ep0 = replay_episode(*jobs[0])  # its cameras and calibration shape the dataset
-
-    def results(todo: list[tuple[str, list[str] | None, tuple[int, int] | None]]):
-        if workers <= 1 or len(todo) < 2:
-            for j in todo:
-                yield replay_episode(*j)
-            return
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn")) as ex:
-            pending = [ex.submit(_replay_job, j) for j in todo[: workers + 1]]
-            nxt = len(pending)
-            while pending:
-                res = pending.pop(0).result()
-                if nxt < len(todo):
-                    pending.append(ex.submit(_replay_job, todo[nxt]))
-                    nxt += 1
-                yield res
     specs = [CameraSpec(c["name"], c["role"], int(c["width"]), int(c["height"])) for c in ep0["cameras"]]
     static_cal = None
     if same_rig:
         static_cal = {
-            c.name: (ep0["K"][0, i], ep0["T_cam_from_world"][0, i])
-            for i, c in enumerate(specs)
-            if c.role != "wrist"
+            c.name: (ep0["K"][0, i], ep0["T_cam_from_world"][0, i]) for i, c in enumerate(specs) if c.role != "wrist"
         }
     if int(fps) != fps:
         raise ConversionError(f"{manifests[0]}: fps {fps} must be a whole number")
@@ -513,28 +581,11 @@ def convert_demos(
     ) as writer:
         done = set(writer.completed_sources)
         todo = [j for j in jobs[1:] if episode_source_id(j[0]) not in done]
-        episodes = itertools.chain([] if ep0["source_id"] in done else [ep0], results(todo))
+        episodes = itertools.chain([] if ep0["source_id"] in done else [ep0], _replayed(todo, workers))
         bar = tqdm(total=total, desc="convert", unit="frame", disable=not progress)
         try:
             for ep in episodes:
-                if [c["name"] for c in ep["cameras"]] != [c.name for c in specs]:
-                    raise ConversionError(
-                        f"{ep['source_id']}: its cameras differ from the first episode's; "
-                        "convert demos with one camera rig together"
-                    )
-                names = [c.name for c in specs]
-                for f in range(len(ep["state"])):
-                    writer.add_frame(
-                        images={n: ep["images"][f, i] for i, n in enumerate(names)},
-                        K={n: ep["K"][f, i] for i, n in enumerate(names)},
-                        T_cam_from_world={n: ep["T_cam_from_world"][f, i] for i, n in enumerate(names)},
-                        state=ep["state"][f],
-                        action=ep["action"][f],
-                        task=ep["task"],
-                        masks={n: ep["masks"][f, i] for i, n in enumerate(names)} if masks else None,
-                    )
-                    bar.update()
-                writer.save_episode(source_id=ep["source_id"])
+                _write_episode(writer, ep, [c.name for c in specs], masks, bar)
         finally:
             bar.close()
     return Path(out)

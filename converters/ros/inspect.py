@@ -22,6 +22,7 @@ from converters.ros.messages import (
     peek_stamp,
     stamp_ns,
 )
+from converters.ros.recording import Recording, TopicInfo
 from converters.ros.sources import open_recording
 from converters.ros.tf import TFBuffer
 
@@ -48,108 +49,129 @@ def _rate_hz(stamps: list[int]) -> float | None:
     return round(1e9 / float(np.median(gaps)), 3) if gaps.size else None
 
 
+class _Reading:
+    """What one read of every message of a recording gathers, per topic: counts, receive times and
+    header stamps (ns), the first message of camera-like topics, joint ranges and decode errors; and
+    the TF tree."""
+
+    def __init__(self, rec: Recording):
+        self.rec = rec
+        self.stats: dict[str, dict[str, Any]] = {
+            name: {"count": 0, "first": None, "last": None, "times": [], "stamps": []} for name in rec.topics
+        }
+        self.tf = TFBuffer()
+        self.first_msg: dict[str, Any] = {}
+        self.joint_ranges: dict[str, dict[str, list[float]]] = {}
+        self.decode_errors: dict[str, str] = {}
+
+    def add(self, topic: str, t: int, raw: bytes) -> None:
+        s = self.stats[topic]
+        s["count"] += 1
+        s["times"].append(t)
+        s["first"] = t if s["first"] is None else min(s["first"], t)
+        s["last"] = t if s["last"] is None else max(s["last"], t)
+        info = self.rec.topics[topic]
+        kind = classify(info.msgtype)
+        if info.usable and info.msgtype in _HEADER_FIRST:
+            peek = peek_stamp(raw, info.encoding)
+            if peek is not None and peek[0] > 0:
+                s["stamps"].append(peek[0])
+        if not info.usable or kind is None or topic in self.decode_errors:
+            return
+        if kind in ("image", "compressed_image", "camera_info", "pose") and topic in self.first_msg:
+            return
+        try:
+            msg = self.rec.decode(topic, raw)
+        except Exception as e:  # reported per topic, the rest of the file still inspected
+            self.decode_errors[topic] = f"{type(e).__name__}: {' '.join(str(e).split())}"[:200]
+            return
+        if kind == "tf":
+            self._add_tf(topic, info, t, msg)
+        elif kind == "joints":
+            self._add_joints(topic, info, msg)
+        else:
+            self.first_msg[topic] = msg
+
+    def _add_tf(self, topic: str, info: TopicInfo, t: int, msg: Any) -> None:
+        static = topic.endswith("tf_static") or (info.msgtype.startswith("foxglove.") and "static" in topic)
+        for tr in parse_transforms(msg, info.msgtype):
+            if tr.parent and tr.child and tr.parent != tr.child:
+                try:
+                    self.tf.add(tr.parent, tr.child, tr.stamp_ns or t, tr.t, tr.q, static=static)
+                except Exception as e:
+                    self.decode_errors.setdefault(topic, str(e))
+
+    def _add_joints(self, topic: str, info: TopicInfo, msg: Any) -> None:
+        try:
+            st, names, pos = parse_joint_state(msg, info.msgtype)
+        except Exception as e:
+            self.decode_errors[topic] = str(e)
+            return
+        if st and info.msgtype not in _HEADER_FIRST:
+            self.stats[topic]["stamps"].append(st)
+        rng = self.joint_ranges.setdefault(topic, {})
+        for n, p in zip(names, pos, strict=True):
+            lo_hi = rng.setdefault(n, [float(p), float(p)])
+            lo_hi[0], lo_hi[1] = min(lo_hi[0], float(p)), max(lo_hi[1], float(p))
+
+    def entry(self, name: str, info: TopicInfo) -> dict[str, Any]:
+        """The report's entry of one topic."""
+        s = self.stats[name]
+        # Header stamps when every message has one (bag receive times come in bursts), else receive times.
+        by_header = s["count"] > 1 and len(s["stamps"]) == s["count"]
+        entry: dict[str, Any] = {
+            "topic": name,
+            "type": info.msgtype,
+            "encoding": info.encoding,
+            "count": s["count"],
+            "count_in_summary": info.count,
+            "rate_hz": _rate_hz(s["stamps"] if by_header else s["times"]),
+            "rate_from": "header" if by_header else "receive",
+            "kind": classify(info.msgtype),
+            "problem": info.problem or self.decode_errors.get(name),
+        }
+        msg = self.first_msg.get(name)
+        if msg is not None:
+            _describe_first(entry, classify(info.msgtype), msg)
+        if name in self.joint_ranges:
+            entry["joints"] = {n: [round(a, 6), round(b, 6)] for n, (a, b) in self.joint_ranges[name].items()}
+        return entry
+
+
+def _describe_first(entry: dict[str, Any], kind: str | None, msg: Any) -> None:
+    """Add what the first message of a camera-like topic says (frame, calibration, image format)."""
+    if kind == "camera_info":
+        try:
+            ci = parse_camera_info(msg)
+            entry["frame_id"] = ci.frame_id
+            entry["camera_info"] = {
+                "width": ci.width, "height": ci.height, "K": ci.K.reshape(-1).tolist(),
+                "distortion_model": ci.distortion_model, "D": ci.D.tolist(),
+                "binning": [ci.binning_x, ci.binning_y], "roi": list(ci.roi),
+            }  # fmt: skip
+        except Exception as e:
+            entry["problem"] = str(e)
+        return
+    header = getattr(msg, "header", None) if not isinstance(msg, dict) else msg.get("header")
+    fid = getattr(header, "frame_id", None) if header is not None else None
+    if fid is None:
+        fid = msg.get("frame_id") if isinstance(msg, dict) else getattr(msg, "frame_id", None)
+    entry["frame_id"] = str(fid or "").lstrip("/")
+    entry["first_stamp_ns"] = stamp_ns(msg)
+    fmt = msg.get("format") if isinstance(msg, dict) else getattr(msg, "format", None)
+    enc = msg.get("encoding") if isinstance(msg, dict) else getattr(msg, "encoding", None)
+    if fmt is not None or enc is not None:
+        entry["image_format"] = str(fmt if fmt is not None else enc)
+
+
 def inspect_recording(path: str | Path) -> dict[str, Any]:
     """A JSON-ready report of one recording (see module docstring)."""
     path = Path(path)
     with open_recording(path) as rec:
-        stats: dict[str, dict[str, Any]] = {
-            name: {"count": 0, "first": None, "last": None, "times": [], "stamps": []} for name in rec.topics
-        }
-        tf = TFBuffer()
-        first_msg: dict[str, Any] = {}
-        joint_ranges: dict[str, dict[str, list[float]]] = {}
-        decode_errors: dict[str, str] = {}
+        reading = _Reading(rec)
         for topic, t, raw in rec.messages(list(rec.topics)):
-            s = stats[topic]
-            s["count"] += 1
-            s["times"].append(t)
-            s["first"] = t if s["first"] is None else min(s["first"], t)
-            s["last"] = t if s["last"] is None else max(s["last"], t)
-            info = rec.topics[topic]
-            kind = classify(info.msgtype)
-            if info.usable and info.msgtype in _HEADER_FIRST:
-                peek = peek_stamp(raw, info.encoding)
-                if peek is not None and peek[0] > 0:
-                    s["stamps"].append(peek[0])
-            if not info.usable or kind is None or topic in decode_errors:
-                continue
-            if kind in ("image", "compressed_image", "camera_info", "pose") and topic in first_msg:
-                continue
-            try:
-                msg = rec.decode(topic, raw)
-            except Exception as e:  # reported per topic, the rest of the file still inspected
-                decode_errors[topic] = f"{type(e).__name__}: {' '.join(str(e).split())}"[:200]
-                continue
-            if kind == "tf":
-                static = topic.endswith("tf_static") or (
-                    info.msgtype.startswith("foxglove.") and "static" in topic
-                )
-                for tr in parse_transforms(msg, info.msgtype):
-                    if tr.parent and tr.child and tr.parent != tr.child:
-                        try:
-                            tf.add(tr.parent, tr.child, tr.stamp_ns or t, tr.t, tr.q, static=static)
-                        except Exception as e:
-                            decode_errors.setdefault(topic, str(e))
-            elif kind == "joints":
-                try:
-                    _st, names, pos = parse_joint_state(msg, info.msgtype)
-                except Exception as e:
-                    decode_errors[topic] = str(e)
-                    continue
-                if _st and info.msgtype not in _HEADER_FIRST:
-                    s["stamps"].append(_st)
-                rng = joint_ranges.setdefault(topic, {})
-                for n, p in zip(names, pos, strict=True):
-                    lo_hi = rng.setdefault(n, [float(p), float(p)])
-                    lo_hi[0], lo_hi[1] = min(lo_hi[0], float(p)), max(lo_hi[1], float(p))
-            else:
-                first_msg[topic] = msg
-        topics = []
-        for name, info in rec.topics.items():
-            s = stats[name]
-            # Header stamps when every message has one (bag receive times come in bursts), else
-            # receive times.
-            by_header = s["count"] > 1 and len(s["stamps"]) == s["count"]
-            rate = _rate_hz(s["stamps"] if by_header else s["times"])
-            entry: dict[str, Any] = {
-                "topic": name,
-                "type": info.msgtype,
-                "encoding": info.encoding,
-                "count": s["count"],
-                "count_in_summary": info.count,
-                "rate_hz": rate,
-                "rate_from": "header" if by_header else "receive",
-                "kind": classify(info.msgtype),
-                "problem": info.problem or decode_errors.get(name),
-            }
-            msg = first_msg.get(name)
-            if msg is not None:
-                kind = classify(info.msgtype)
-                if kind == "camera_info":
-                    try:
-                        ci = parse_camera_info(msg)
-                        entry["frame_id"] = ci.frame_id
-                        entry["camera_info"] = {
-                            "width": ci.width, "height": ci.height, "K": ci.K.reshape(-1).tolist(),
-                            "distortion_model": ci.distortion_model, "D": ci.D.tolist(),
-                            "binning": [ci.binning_x, ci.binning_y], "roi": list(ci.roi),
-                        }  # fmt: skip
-                    except Exception as e:
-                        entry["problem"] = str(e)
-                else:
-                    header = getattr(msg, "header", None) if not isinstance(msg, dict) else msg.get("header")
-                    fid = getattr(header, "frame_id", None) if header is not None else None
-                    if fid is None:
-                        fid = msg.get("frame_id") if isinstance(msg, dict) else getattr(msg, "frame_id", None)
-                    entry["frame_id"] = str(fid or "").lstrip("/")
-                    entry["first_stamp_ns"] = stamp_ns(msg)
-                    fmt = msg.get("format") if isinstance(msg, dict) else getattr(msg, "format", None)
-                    enc = msg.get("encoding") if isinstance(msg, dict) else getattr(msg, "encoding", None)
-                    if fmt is not None or enc is not None:
-                        entry["image_format"] = str(fmt if fmt is not None else enc)
-            if name in joint_ranges:
-                entry["joints"] = {n: [round(a, 6), round(b, 6)] for n, (a, b) in joint_ranges[name].items()}
-            topics.append(entry)
+            reading.add(topic, t, raw)
+        topics = [reading.entry(name, info) for name, info in rec.topics.items()]
         warnings = list(rec.warnings)
         for e in topics:
             if e["count"] != e["count_in_summary"] and not (e["count_in_summary"] == 0 and e["count"] > 0):
@@ -157,33 +179,26 @@ def inspect_recording(path: str | Path) -> dict[str, Any]:
                     f"{path}: topic {e['topic']}: read {e['count']} messages, the file's summary lists "
                     f"{e['count_in_summary']}"
                 )
-        tf_tree = [
-            {
-                "frame": f,
-                "parent": tf.parent(f),
-                "static": tf.is_static(f),
-                "samples": tf.samples(f),
-            }
-            for f in tf.frames
-        ]
+        tf, stats = reading.tf, reading.stats.values()
         report: dict[str, Any] = {
             "path": str(path),
             "container": rec.container,
-            "start_ns": min(
-                (s["first"] for s in stats.values() if s["first"] is not None), default=rec.start_ns
-            ),
-            "end_ns": max((s["last"] for s in stats.values() if s["last"] is not None), default=rec.end_ns),
-            "message_count": sum(s["count"] for s in stats.values()),
+            "start_ns": min((s["first"] for s in stats if s["first"] is not None), default=rec.start_ns),
+            "end_ns": max((s["last"] for s in stats if s["last"] is not None), default=rec.end_ns),
+            "message_count": sum(s["count"] for s in stats),
             "topics": topics,
-            "tf": tf_tree,
+            "tf": [
+                {"frame": f, "parent": tf.parent(f), "static": tf.is_static(f), "samples": tf.samples(f)}
+                for f in tf.frames
+            ],
             "tf_roots": tf.roots(),
             "warnings": warnings,
         }
-        report["duration_s"] = max(0.0, (report["end_ns"] - report["start_ns"]) / 1e9)
-        mapping = suggest_mapping(report, tf)
-        report["suggested_mapping"] = mapping.to_dict() if mapping else None
-        report["suggestion_notes"] = mapping.notes if mapping else ["no image topic: nothing to convert"]
-        return report
+    report["duration_s"] = max(0.0, (report["end_ns"] - report["start_ns"]) / 1e9)
+    mapping = suggest_mapping(report, tf)
+    report["suggested_mapping"] = mapping.to_dict() if mapping else None
+    report["suggestion_notes"] = mapping.notes if mapping else ["no image topic: nothing to convert"]
+    return report
 
 
 def _is_depth(entry: dict[str, Any]) -> bool:
@@ -197,63 +212,14 @@ def suggest_mapping(report: dict[str, Any], tf: TFBuffer | None = None) -> Mappi
     """A mapping guessed from an inspection report (``None`` when there is no image topic)."""
     topics = {e["topic"]: e for e in report["topics"]}
     usable = [e for e in report["topics"] if not e.get("problem") and e["count"] > 0]
-    images = [e for e in usable if e["kind"] in ("image", "compressed_image")]
-    colour = [e for e in images if not _is_depth(e)]
-    if not colour:
-        return None
-    # One stream per camera: prefer the raw image over its /compressed twin.
-    by_base: dict[str, dict[str, Any]] = {}
-    for e in colour:
-        base = re.sub(r"/compressed$", "", e["topic"])
-        if base not in by_base or (e["kind"] == "image" and by_base[base]["kind"] != "image"):
-            by_base[base] = e
-    infos = [e for e in usable if e["kind"] == "camera_info"]
     notes: list[str] = []
-    cams: list[CameraMap] = []
-    names: set[str] = set()
-    tf_frames = {f["frame"]: f for f in report.get("tf", [])}
-    for base, e in sorted(by_base.items()):
-        ns = base.rsplit("/", 1)[0]
-        info = max(infos, key=lambda i: _common_prefix(i["topic"], ns), default=None)
-        if info is not None and _common_prefix(info["topic"], ns) == 0:
-            info = None
-        name = camera_name(base)
-        while name in names:
-            name += "_2"
-        names.add(name)
-        frame = e.get("frame_id") or (info or {}).get("frame_id") or None
-        if info is None:
-            notes.append(f"camera {name}: no CameraInfo topic found; give cameras.{name}.K")
-        if frame and tf_frames and frame not in tf_frames:
-            notes.append(
-                f"camera {name}: frame {frame!r} is not in the TF tree; record it, or give "
-                f"cameras.{name}.T_world_from_cam, pose_topic or T_cam_from_ee (docs/recordings.md)"
-            )
-        cams.append(CameraMap(name=name, topic=e["topic"], info=info["topic"] if info else None, frame=frame))
-    world = None
-    ee = None
+    cams = _suggest_cameras(report, usable, notes)
+    if not cams:
+        return None
     if tf is not None and tf.frames:
-        cam_frames = [c.frame for c in cams if c.frame and c.frame in tf.frames]
-        roots = [tf.path_to_root(f)[-1] for f in cam_frames] or tf.roots()
-        world = max(set(roots), key=roots.count)
-        cands = [f for f in tf.frames if _EE_NAMES.search(f.lower()) and f not in cam_frames]
-        if cands:
-            ee = max(cands, key=lambda f: len(tf.path_to_root(f)))
-        else:
-            dyn = [f for f in tf.frames if tf.is_static(f) is False and f not in cam_frames]
-            if dyn:
-                ee = max(dyn, key=lambda f: len(tf.path_to_root(f)))
-                notes.append(f"end-effector frame guessed as {ee!r} (deepest moving frame); check ee_frame")
-        for c in cams:
-            if c.frame in tf.frames:
-                chain = tf.path_to_root(c.frame)
-                moving = any(tf.is_static(f) is False for f in chain[:-1])
-                if (ee and ee in chain) or moving:
-                    c.role = "wrist"
-            elif _WRIST_NAMES.search(c.name):
-                c.role = "wrist"
+        world, ee = _suggest_from_tf(tf, cams, notes)
     else:
-        world = "world"
+        world, ee = "world", None
         _poses_without_tf(cams, [e for e in usable if e["kind"] == "pose"], world, notes)
     joints_topic = next((e["topic"] for e in usable if e["kind"] == "joints"), None)
     gripper = None
@@ -284,6 +250,68 @@ def suggest_mapping(report: dict[str, Any], tf: TFBuffer | None = None) -> Mappi
         reference_camera=ref,
         notes=notes,
     )
+
+
+def _suggest_cameras(report: dict[str, Any], usable: list[dict[str, Any]], notes: list[str]) -> list[CameraMap]:
+    """One camera per colour image stream (the raw image preferred over its /compressed twin), with the
+    CameraInfo topic that shares most of its namespace and its frame."""
+    images = [e for e in usable if e["kind"] in ("image", "compressed_image")]
+    by_base: dict[str, dict[str, Any]] = {}
+    for e in images:
+        if _is_depth(e):
+            continue
+        base = re.sub(r"/compressed$", "", e["topic"])
+        if base not in by_base or (e["kind"] == "image" and by_base[base]["kind"] != "image"):
+            by_base[base] = e
+    infos = [e for e in usable if e["kind"] == "camera_info"]
+    cams: list[CameraMap] = []
+    names: set[str] = set()
+    tf_frames = {f["frame"]: f for f in report.get("tf", [])}
+    for base, e in sorted(by_base.items()):
+        ns = base.rsplit("/", 1)[0]
+        info = max(infos, key=lambda i: _common_prefix(i["topic"], ns), default=None)
+        if info is not None and _common_prefix(info["topic"], ns) == 0:
+            info = None
+        name = camera_name(base)
+        while name in names:
+            name += "_2"
+        names.add(name)
+        frame = e.get("frame_id") or (info or {}).get("frame_id") or None
+        if info is None:
+            notes.append(f"camera {name}: no CameraInfo topic found; give cameras.{name}.K")
+        if frame and tf_frames and frame not in tf_frames:
+            notes.append(
+                f"camera {name}: frame {frame!r} is not in the TF tree; record it, or give "
+                f"cameras.{name}.T_world_from_cam, pose_topic or T_cam_from_ee (docs/recordings.md)"
+            )
+        cams.append(CameraMap(name=name, topic=e["topic"], info=info["topic"] if info else None, frame=frame))
+    return cams
+
+
+def _suggest_from_tf(tf: TFBuffer, cams: list[CameraMap], notes: list[str]) -> tuple[str, str | None]:
+    """``(world frame, end-effector frame or None)`` from the TF tree; marks cameras that move (or sit
+    below the end effector) as wrist cameras."""
+    cam_frames = [c.frame for c in cams if c.frame and c.frame in tf.frames]
+    roots = [tf.path_to_root(f)[-1] for f in cam_frames] or tf.roots()
+    world = max(set(roots), key=roots.count)
+    ee = None
+    cands = [f for f in tf.frames if _EE_NAMES.search(f.lower()) and f not in cam_frames]
+    if cands:
+        ee = max(cands, key=lambda f: len(tf.path_to_root(f)))
+    else:
+        dyn = [f for f in tf.frames if tf.is_static(f) is False and f not in cam_frames]
+        if dyn:
+            ee = max(dyn, key=lambda f: len(tf.path_to_root(f)))
+            notes.append(f"end-effector frame guessed as {ee!r} (deepest moving frame); check ee_frame")
+    for c in cams:
+        if c.frame in tf.frames:
+            chain = tf.path_to_root(c.frame)
+            moving = any(tf.is_static(f) is False for f in chain[:-1])
+            if (ee and ee in chain) or moving:
+                c.role = "wrist"
+        elif _WRIST_NAMES.search(c.name):
+            c.role = "wrist"
+    return world, ee
 
 
 def _poses_without_tf(cams: list[CameraMap], poses: list[dict[str, Any]], world: str, notes: list[str]) -> None:

@@ -227,82 +227,11 @@ def mapping_from_dict(d: Any, where: str = "mapping") -> Mapping:
     cams_d = d.get("cameras")
     if not isinstance(cams_d, dict) or not cams_d:
         raise bad("cameras", "name at least one camera: cameras: {front: {topic: /front/image_raw}}")
-    cams: list[CameraMap] = []
-    for name, cd in cams_d.items():
-        key = f"cameras.{name}"
-        if not re.fullmatch(r"[a-z0-9_]+", str(name)):
-            raise bad(key, "camera names use lower-case letters, digits and underscores only")
-        if isinstance(cd, str):
-            cd = {"topic": cd}
-        if not isinstance(cd, dict) or not cd.get("topic"):
-            raise bad(key, "needs a topic")
-        unknown = set(cd) - _CAM_KEYS
-        if unknown:
-            raise bad(f"{key}.{sorted(unknown)[0]}", f"unknown key (known: {', '.join(sorted(_CAM_KEYS))})")
-        given = [k for k in _POSE_KEYS if cd.get(k) is not None]
-        if len(given) > 1:
-            raise bad(key, f"give one camera pose source, not {' and '.join(given)}")
-        T_world_from_cam = T_cam_from_ee = None
-        if cd.get("T_world_from_cam") is not None:
-            T_world_from_cam = _rigid(cd["T_world_from_cam"], f"{where}: {key}.T_world_from_cam")
-        elif cd.get("T_cam_from_world") is not None:
-            T_world_from_cam = invert_transform(_rigid(cd["T_cam_from_world"], f"{where}: {key}.T_cam_from_world"))
-        if cd.get("T_cam_from_ee") is not None:
-            T_cam_from_ee = _rigid(cd["T_cam_from_ee"], f"{where}: {key}.T_cam_from_ee")
-        elif cd.get("T_ee_from_cam") is not None:
-            T_cam_from_ee = invert_transform(_rigid(cd["T_ee_from_cam"], f"{where}: {key}.T_ee_from_cam"))
-        pose_topic = cd.get("pose_topic")
-        if pose_topic is not None and not (isinstance(pose_topic, str) and pose_topic):
-            raise bad(f"{key}.pose_topic", "give a topic name, e.g. /camera/pose")
-        role = str(cd.get("role", "wrist" if T_cam_from_ee is not None else "static"))
-        if role not in ("static", "wrist", "novel"):
-            raise bad(f"{key}.role", f"{role!r} is not static, wrist or novel")
-        K = cd.get("K")
-        if K is not None:
-            K = np.asarray(K, dtype=np.float64).reshape(-1)
-            if K.size != 9 or K[0] <= 0 or K[4] <= 0:
-                raise bad(f"{key}.K", "give 9 numbers, row-major, with positive focal lengths")
-            K = K.reshape(3, 3)
-        resize = cd.get("resize")
-        if resize is not None:
-            if not (
-                isinstance(resize, list | tuple) and len(resize) == 2 and all(int(v) > 0 for v in resize)
-            ):
-                raise bad(f"{key}.resize", "give [width, height] in pixels")
-            resize = (int(resize[0]), int(resize[1]))
-        cams.append(
-            CameraMap(
-                name=str(name),
-                topic=str(cd["topic"]),
-                info=cd.get("info"),
-                role=role,
-                frame=cd.get("frame"),
-                optical=bool(cd.get("optical", True)),
-                K=K,
-                resize=resize,
-                undistort=cd.get("undistort"),
-                time_offset_ns=int(float(cd.get("time_offset", 0.0) or 0.0) * 1e9),
-                depth=cd.get("depth"),
-                T_world_from_cam=T_world_from_cam,
-                pose_topic=pose_topic,
-                T_cam_from_ee=T_cam_from_ee,
-            )
-        )
+    cams = [_camera_from_dict(name, cd, where) for name, cd in cams_d.items()]
     fps = d.get("fps", 10)
     if not isinstance(fps, int | float) or int(fps) != fps or fps <= 0:
         raise bad("fps", f"{fps!r}: give a positive whole number")
-    g = d.get("gripper")
-    gripper = None
-    if g is not None:
-        if not isinstance(g, dict) or not (g.get("joint") or g.get("topic")):
-            raise bad("gripper", "give {joint: NAME} or {topic: /TOPIC, field: data}, with min and max")
-        gripper = GripperMap(
-            joint=g.get("joint"),
-            topic=g.get("topic"),
-            field=str(g.get("field", "data")),
-            min=float(g.get("min", 0.0)),
-            max=float(g.get("max", 1.0)),
-        )
+    gripper = _gripper_from_dict(d.get("gripper"), where)
     ref = d.get("reference_camera")
     if ref is not None and ref not in {c.name for c in cams}:
         raise bad("reference_camera", f"{ref!r} is not one of the cameras")
@@ -330,6 +259,88 @@ def mapping_from_dict(d: Any, where: str = "mapping") -> Mapping:
         episode_marker=d.get("episode_marker"),
         max_bad_frames=mbf,
         tf_tolerance_s=float(d.get("tf_tolerance", 0.0) or 0.0),
+    )
+
+
+def _camera_from_dict(name: Any, cd: Any, where: str) -> CameraMap:
+    """Validate one entry of ``cameras:``; errors name ``where`` and ``cameras.NAME.KEY``."""
+
+    def bad(key: str, what: str) -> ConversionError:
+        return ConversionError(f"{where}: {key}: {what}")
+
+    key = f"cameras.{name}"
+    if not re.fullmatch(r"[a-z0-9_]+", str(name)):
+        raise bad(key, "camera names use lower-case letters, digits and underscores only")
+    if isinstance(cd, str):
+        cd = {"topic": cd}
+    if not isinstance(cd, dict) or not cd.get("topic"):
+        raise bad(key, "needs a topic")
+    unknown = set(cd) - _CAM_KEYS
+    if unknown:
+        raise bad(f"{key}.{sorted(unknown)[0]}", f"unknown key (known: {', '.join(sorted(_CAM_KEYS))})")
+    given = [k for k in _POSE_KEYS if cd.get(k) is not None]
+    if len(given) > 1:
+        raise bad(key, f"give one camera pose source, not {' and '.join(given)}")
+    T_world_from_cam = T_cam_from_ee = None
+    if cd.get("T_world_from_cam") is not None:
+        T_world_from_cam = _rigid(cd["T_world_from_cam"], f"{where}: {key}.T_world_from_cam")
+    elif cd.get("T_cam_from_world") is not None:
+        T_world_from_cam = invert_transform(_rigid(cd["T_cam_from_world"], f"{where}: {key}.T_cam_from_world"))
+    if cd.get("T_cam_from_ee") is not None:
+        T_cam_from_ee = _rigid(cd["T_cam_from_ee"], f"{where}: {key}.T_cam_from_ee")
+    elif cd.get("T_ee_from_cam") is not None:
+        T_cam_from_ee = invert_transform(_rigid(cd["T_ee_from_cam"], f"{where}: {key}.T_ee_from_cam"))
+    pose_topic = cd.get("pose_topic")
+    if pose_topic is not None and not (isinstance(pose_topic, str) and pose_topic):
+        raise bad(f"{key}.pose_topic", "give a topic name, e.g. /camera/pose")
+    role = str(cd.get("role", "wrist" if T_cam_from_ee is not None else "static"))
+    if role not in ("static", "wrist", "novel"):
+        raise bad(f"{key}.role", f"{role!r} is not static, wrist or novel")
+    K = cd.get("K")
+    if K is not None:
+        K = np.asarray(K, dtype=np.float64).reshape(-1)
+        if K.size != 9 or K[0] <= 0 or K[4] <= 0:
+            raise bad(f"{key}.K", "give 9 numbers, row-major, with positive focal lengths")
+        K = K.reshape(3, 3)
+    resize = cd.get("resize")
+    if resize is not None:
+        if not (
+            isinstance(resize, list | tuple) and len(resize) == 2 and all(int(v) > 0 for v in resize)
+        ):
+            raise bad(f"{key}.resize", "give [width, height] in pixels")
+        resize = (int(resize[0]), int(resize[1]))
+    return CameraMap(
+        name=str(name),
+        topic=str(cd["topic"]),
+        info=cd.get("info"),
+        role=role,
+        frame=cd.get("frame"),
+        optical=bool(cd.get("optical", True)),
+        K=K,
+        resize=resize,
+        undistort=cd.get("undistort"),
+        time_offset_ns=int(float(cd.get("time_offset", 0.0) or 0.0) * 1e9),
+        depth=cd.get("depth"),
+        T_world_from_cam=T_world_from_cam,
+        pose_topic=pose_topic,
+        T_cam_from_ee=T_cam_from_ee,
+    )
+
+
+def _gripper_from_dict(g: Any, where: str) -> GripperMap | None:
+    """Validate ``gripper:`` (None when absent); errors name ``where``."""
+    if g is None:
+        return None
+    if not isinstance(g, dict) or not (g.get("joint") or g.get("topic")):
+        raise ConversionError(
+            f"{where}: gripper: give {{joint: NAME}} or {{topic: /TOPIC, field: data}}, with min and max"
+        )
+    return GripperMap(
+        joint=g.get("joint"),
+        topic=g.get("topic"),
+        field=str(g.get("field", "data")),
+        min=float(g.get("min", 0.0)),
+        max=float(g.get("max", 1.0)),
     )
 
 

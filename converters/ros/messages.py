@@ -458,26 +458,24 @@ def _vec(v: Any, names: tuple[str, ...]) -> np.ndarray:
     return np.array([float(_get(v, n, default=0.0) or 0.0) for n in names])
 
 
-def _transform_stamped(ts: Any) -> Transform:
-    header = _get(ts, "header")
-    tr = _get(ts, "transform")
+def _edge(msg: Any, parent: Any, tr: Any, fields: tuple[str, str] = ("translation", "rotation")) -> Transform:
+    """The edge of ``msg`` (stamp, ``child_frame_id``) from ``parent`` with the pose in ``tr``: its
+    ``fields`` name the translation (m) and the quaternion (x, y, z, w)."""
     return Transform(
-        stamp_ns=stamp_ns(ts),
-        parent=_frame_id(_get(header, "frame_id")),
-        child=_frame_id(_get(ts, "child_frame_id")),
-        t=_vec(_get(tr, "translation"), ("x", "y", "z")),
-        q=_vec(_get(tr, "rotation"), ("x", "y", "z", "w")),
+        stamp_ns=stamp_ns(msg),
+        parent=_frame_id(parent),
+        child=_frame_id(_get(msg, "child_frame_id")),
+        t=_vec(_get(tr, fields[0]), ("x", "y", "z")),
+        q=_vec(_get(tr, fields[1]), ("x", "y", "z", "w")),
     )
+
+
+def _transform_stamped(ts: Any) -> Transform:
+    return _edge(ts, _get(_get(ts, "header"), "frame_id"), _get(ts, "transform"))
 
 
 def _frame_transform(ft: Any) -> Transform:
-    return Transform(
-        stamp_ns=stamp_ns(ft),
-        parent=_frame_id(_get(ft, "parent_frame_id")),
-        child=_frame_id(_get(ft, "child_frame_id")),
-        t=_vec(_get(ft, "translation"), ("x", "y", "z")),
-        q=_vec(_get(ft, "rotation"), ("x", "y", "z", "w")),
-    )
+    return _edge(ft, _get(ft, "parent_frame_id"), ft)
 
 
 def parse_transforms(msg: Any, msgtype: str) -> list[Transform]:
@@ -517,13 +515,7 @@ def parse_pose(msg: Any, msgtype: str) -> Transform:
         pose = _get(pose, "pose")
     header = _get(msg, "header")
     frame = _get(header, "frame_id") if header is not None else _get(msg, "frame_id")
-    return Transform(
-        stamp_ns=stamp_ns(msg),
-        parent=_frame_id(frame),
-        child=_frame_id(_get(msg, "child_frame_id")),
-        t=_vec(_get(pose, "position"), ("x", "y", "z")),
-        q=_vec(_get(pose, "orientation"), ("x", "y", "z", "w")),
-    )
+    return _edge(msg, frame, pose, ("position", "orientation"))
 
 
 def parse_scalar(msg: Any, field_name: str = "data") -> float:

@@ -29,7 +29,7 @@ import numpy as np
 
 from converters.ros.mapping import CameraMap, Mapping
 from converters.ros.sync import interpolate_poses
-from converters.ros.tf import TFBuffer, TFError, transform_problem
+from converters.ros.tf import TFBuffer, TFError, first_outside, transform_problem
 from gafdata.errors import ConversionError, RecordingError
 from gafdata.geometry import invert_transform, pose_to_matrix
 
@@ -92,9 +92,8 @@ class PoseSeries:
         """``T_parent_from_child (N, 4, 4)`` at ``times_ns (N,)``; a time outside the samples is an error."""
         times = np.asarray(times_ns, dtype=np.int64)
         lo, hi = self.span()
-        out = (times < lo) | (times > hi)
-        if np.any(out):
-            t = int(times[out][0])
+        t = first_outside(times, lo, hi)
+        if t is not None:
             raise ConversionError(
                 f"pose topic {self.topic}: no pose at t={t / 1e9:.6f} s (recorded from {lo / 1e9:.6f} to "
                 f"{hi / 1e9:.6f} s); extrapolation is not allowed"

@@ -86,6 +86,7 @@ def _nearest(sorted_stamps: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, 
     return idx, np.abs(sorted_stamps[idx] - query)
 
 
+# A keyword signature: shares only its shape with gafmodel.world_model's forward; nothing to share.
 def synchronise(
     stamps: Mapping[str, np.ndarray],
     reference: str,
@@ -104,13 +105,9 @@ def synchronise(
     slop = int(period / 2) if slop_ns is None else int(slop_ns)
     order = {c: np.argsort(np.asarray(s, dtype=np.int64), kind="stable") for c, s in stamps.items()}
     sorted_st = {c: np.asarray(stamps[c], dtype=np.int64)[order[c]] for c in stamps}
-    empty = [c for c, s in sorted_st.items() if s.size == 0]
     cams = list(stamps)
-    if empty or reference not in stamps:
-        return SyncResult(
-            reference, {c: np.zeros(0, np.int64) for c in cams}, {c: np.zeros(0, np.int64) for c in cams},
-            np.zeros(0, np.int64), np.zeros(0), {"no images": 1},
-        )  # fmt: skip
+    if any(s.size == 0 for s in sorted_st.values()) or reference not in stamps:
+        return _no_frames(reference, cams, "no images")
     lo = max(int(s[0]) for s in sorted_st.values())
     hi = min(int(s[-1]) for s in sorted_st.values())
     if start_ns is not None:
@@ -118,40 +115,10 @@ def synchronise(
     if end_ns is not None:
         hi = min(hi, int(end_ns))
     if hi < lo:
-        return SyncResult(
-            reference, {c: np.zeros(0, np.int64) for c in cams}, {c: np.zeros(0, np.int64) for c in cams},
-            np.zeros(0, np.int64), np.zeros(0), {"cameras do not overlap in time": 1},
-        )  # fmt: skip
-    # One slot past ``hi``: under jitter or skew the span is a little shorter than the reference frames'
-    # spacing, and the last reference frame lies within the slop of that slot. It is kept when it is a new
-    # frame inside the signals' span (``end_ns``).
-    n_slots = int(np.floor((hi - lo) / period)) + 2
-    grid = lo + np.round(np.arange(n_slots) * period).astype(np.int64)
-    ref = sorted_st[reference]
-    ridx, rdist = _nearest(ref, grid)
-    last_ok = (
-        rdist[-1] <= slop
-        and (ridx.size < 2 or ridx[-1] != ridx[-2])
-        and (end_ns is None or ref[ridx[-1]] <= int(end_ns))
-    )
-    if not last_ok:
-        grid, ridx, rdist = grid[:-1], ridx[:-1], rdist[:-1]
+        return _no_frames(reference, cams, "cameras do not overlap in time")
     dropped: dict[str, int] = {}
-    outside = int(np.count_nonzero((ref < grid[0] - slop) | (ref > grid[-1] + slop)))
-    if outside:  # never candidates: before or after the time every camera and signal covers
-        dropped[f"{reference} frames outside the time every camera and signal covers"] = outside
-    keep = rdist <= slop
-    if (~keep).any():
-        dropped[f"no {reference} frame within the slop"] = int((~keep).sum())
-    # Never repeat a reference image: a later slot that picks the same frame is dropped.
-    first = np.ones_like(keep)
-    first[1:] = ridx[1:] != ridx[:-1]
-    rep = keep & ~first
-    if rep.any():
-        dropped["reference camera slower than the output fps"] = int(rep.sum())
-    keep &= first
-    ridx = ridx[keep]
-    times = ref[ridx]
+    ridx = _reference_frames(sorted_st[reference], reference, lo, hi, period, slop, end_ns, dropped)
+    times = sorted_st[reference][ridx]
     indices = {reference: ridx}
     errors = np.zeros(times.shape[0])
     ok = np.ones(times.shape[0], dtype=bool)
@@ -165,19 +132,9 @@ def synchronise(
         ok &= ~miss
         indices[cam] = ci
         errors = np.maximum(errors, cd / 1e9)
-    # A non-reference image used twice (its camera dropped a frame) is dropped too: keep the closer.
     for cam in cams:
-        if cam == reference:
-            continue
-        ci = indices[cam]
-        dist = np.abs(sorted_st[cam][ci] - times)
-        for k in np.nonzero(ok[1:] & ok[:-1] & (ci[1:] == ci[:-1]))[0]:
-            loser = k if dist[k] > dist[k + 1] else k + 1
-            if ok[loser]:
-                ok[loser] = False
-                dropped[f"{cam} frame missing (would repeat an image)"] = (
-                    dropped.get(f"{cam} frame missing (would repeat an image)", 0) + 1
-                )
+        if cam != reference:
+            _drop_repeats(cam, np.abs(sorted_st[cam][indices[cam]] - times), indices[cam], ok, dropped)
     result_idx = {c: order[c][indices[c][ok]] for c in cams}
     return SyncResult(
         reference=reference,
@@ -187,6 +144,64 @@ def synchronise(
         errors=errors[ok],
         dropped=dropped,
     )
+
+
+def _no_frames(reference: str, cams: list[str], reason: str) -> SyncResult:
+    """An empty result: no frame set, for ``reason``."""
+    empty = {c: np.zeros(0, np.int64) for c in cams}
+    return SyncResult(reference, empty, dict(empty), np.zeros(0, np.int64), np.zeros(0), {reason: 1})
+
+
+def _reference_frames(
+    ref: np.ndarray,
+    reference: str,
+    lo: int,
+    hi: int,
+    period: float,
+    slop: int,
+    end_ns: int | None,
+    dropped: dict[str, int],
+) -> np.ndarray:
+    """Indices into the sorted reference stamps ``ref (N,)`` ns of the frames nearest each slot of the
+    output grid over ``[lo, hi]`` ns, within the slop and never one frame twice; counts the slots left
+    out in ``dropped``, by reason."""
+    # One slot past ``hi``: under jitter or skew the span is a little shorter than the reference frames'
+    # spacing, and the last reference frame lies within the slop of that slot. It is kept when it is a new
+    # frame inside the signals' span (``end_ns``).
+    n_slots = int(np.floor((hi - lo) / period)) + 2
+    grid = lo + np.round(np.arange(n_slots) * period).astype(np.int64)
+    ridx, rdist = _nearest(ref, grid)
+    last_ok = (
+        rdist[-1] <= slop
+        and (ridx.size < 2 or ridx[-1] != ridx[-2])
+        and (end_ns is None or ref[ridx[-1]] <= int(end_ns))
+    )
+    if not last_ok:
+        grid, ridx, rdist = grid[:-1], ridx[:-1], rdist[:-1]
+    outside = int(np.count_nonzero((ref < grid[0] - slop) | (ref > grid[-1] + slop)))
+    if outside:  # never candidates: before or after the time every camera and signal covers
+        dropped[f"{reference} frames outside the time every camera and signal covers"] = outside
+    keep = rdist <= slop
+    if (~keep).any():
+        dropped[f"no {reference} frame within the slop"] = int((~keep).sum())
+    # Never repeat a reference image: a later slot that picks the same frame is dropped.
+    first = np.ones_like(keep)
+    first[1:] = ridx[1:] != ridx[:-1]
+    rep = keep & ~first
+    if rep.any():
+        dropped["reference camera slower than the output fps"] = int(rep.sum())
+    return ridx[keep & first]
+
+
+def _drop_repeats(cam: str, dist: np.ndarray, ci: np.ndarray, ok: np.ndarray, dropped: dict[str, int]) -> None:
+    """A non-reference image used by two neighbouring frame sets ``ok (F,)`` (its camera dropped a
+    frame) is kept for the closer one (``dist (F,)`` ns to the frame time): the other set is dropped."""
+    for k in np.nonzero(ok[1:] & ok[:-1] & (ci[1:] == ci[:-1]))[0]:
+        loser = k if dist[k] > dist[k + 1] else k + 1
+        if ok[loser]:
+            ok[loser] = False
+            reason = f"{cam} frame missing (would repeat an image)"
+            dropped[reason] = dropped.get(reason, 0) + 1
 
 
 def interpolate(times_ns: np.ndarray, values: np.ndarray, query_ns: np.ndarray) -> np.ndarray:

@@ -28,6 +28,12 @@ class ExtrapolationError(TFError):
     """A lookup outside the time span a dynamic edge was recorded for."""
 
 
+def first_outside(times: np.ndarray, lo: int, hi: int) -> int | None:
+    """The first of ``times (N,)`` (ns) outside ``[lo, hi]`` (ns), or None when every one is inside."""
+    out = (times < lo) | (times > hi)
+    return int(times[out][0]) if np.any(out) else None
+
+
 def transform_problem(t_xyz, q_xyzw) -> str | None:
     """Why a TF sample cannot be used (a zero-length or non-finite quaternion, a non-finite translation),
     or ``None`` when it can."""
@@ -235,10 +241,8 @@ class TFBuffer:
         n = times.shape[0]
         if e.static:
             return np.broadcast_to(pose_to_matrix(t[-1], q[-1]), (n, 4, 4)).copy()
-        lo, hi = st[0] - self.tolerance_ns, st[-1] + self.tolerance_ns
-        bad = (times < lo) | (times > hi)
-        if np.any(bad):
-            tb = int(times[bad][0])
+        tb = first_outside(times, st[0] - self.tolerance_ns, st[-1] + self.tolerance_ns)
+        if tb is not None:
             raise ExtrapolationError(
                 f"TF {e.parent} -> {frame}: no transform at t={tb / 1e9:.6f} s (recorded from "
                 f"{st[0] / 1e9:.6f} to {st[-1] / 1e9:.6f} s); extrapolation is not allowed"

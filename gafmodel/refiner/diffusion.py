@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import torch
@@ -46,6 +46,9 @@ from gafmodel.refiner.network import RefinerTransformer
 
 MIN_ALPHA_BAR_EPS = 0.2
 """Smallest ``alpha_bar(t)`` at which the eps prediction is turned into a clean sample (<= 2.2x gain)."""
+
+X0_SOURCES = ("points", "eps")
+"""Choices of :attr:`RefinerConfig.x0_source`."""
 
 REFINER_PRESETS: dict[str, dict[str, Any]] = {
     "tiny": dict(dim=128, depth=2, heads=4, image_size=(64, 64), patch=16),
@@ -76,6 +79,7 @@ class RefinerConfig:
             relative action mapped to [-1, 1]; None uses the symmetric ranges above.
     """
 
+    # Plain config fields: same-shape rows as the other config dataclasses, not copied logic.
     n_cameras: int = 3
     horizon: int = 8
     dim: int = 128
@@ -94,7 +98,6 @@ class RefinerConfig:
     x0_source: str = "points"
     action_low: tuple[float, ...] | None = None
     action_high: tuple[float, ...] | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.image_size = tuple(self.image_size)  # type: ignore[assignment]
@@ -111,7 +114,7 @@ class RefinerConfig:
                 f"DDIM steps over a {self.num_train_timesteps}-step schedule ({lowest:.3g}): raise it or use fewer "
                 "num_inference_steps"
             )
-        if self.x0_source not in ("points", "eps"):
+        if self.x0_source not in X0_SOURCES:
             raise ValueError(f"x0_source must be 'points' or 'eps', got {self.x0_source!r}")
         if (self.action_low is None) != (self.action_high is None):
             raise ValueError("action_low and action_high go together")
@@ -132,6 +135,7 @@ class RefinerConfig:
         return cls(**{**REFINER_PRESETS[name], **overrides})
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain-dict form (:func:`dataclasses.asdict`)."""
         return asdict(self)
 
 
@@ -163,6 +167,7 @@ def encode_relative(
     return (v - c) / h
 
 
+# Same signature as encode_relative on purpose (its inverse).
 def decode_relative(
     x: Tensor,
     translation_range: float,

@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from gafdata.calibration import resize_K  # the one owner of K under resizing (re-exported here)
+from gafdata.profile import resize_K  # the profile owns K under resizing (re-exported here)
 from gafmodel.gripper import render_gripper
 
 

@@ -53,6 +53,7 @@ def _check(name: str, t: object, expected: tuple[int | None, ...], labels: str, 
     return t
 
 
+# Same signature as the backends (tiles.rasterize_tiles, ...) on purpose, plus the optional background/backend.
 def rasterize(
     means: Tensor,
     quats: Tensor,
@@ -97,27 +98,6 @@ def rasterize(
     z < 0.01 m culled; Gaussians are composited in order of camera z. Differentiable in means, quats,
     scales, opacities, colors (and background); not in K or T_cam_from_world.
     """
-    if not isinstance(means, Tensor) or means.dim() not in (2, 3):
-        got = _shape(means) if isinstance(means, Tensor) else type(means).__name__
-        raise RenderInputError(f"rasterize: means has shape {got}, expected (N, 3) or (B, N, 3)")
-    batched = means.dim() == 3
-    lead = "B, " if batched else ""
-    Bsz = (means.shape[0],) if batched else ()
-    N = means.shape[-2]
-    _check("means", means, (*Bsz, N, 3), f"({lead}N, 3)")
-    _check("quats", quats, (*Bsz, N, 4), f"({lead}N, 4)", "(x, y, z, w)")
-    _check("scales", scales, (*Bsz, N, 3), f"({lead}N, 3)", "(standard deviations, m)")
-    _check("opacities", opacities, (*Bsz, N), f"({lead}N,)")
-    _check("colors", colors, (*Bsz, N, 3), f"({lead}N, 3)", "(RGB)")
-    if not isinstance(K, Tensor) or K.dim() != len(Bsz) + 3:
-        got = _shape(K) if isinstance(K, Tensor) else type(K).__name__
-        raise RenderInputError(f"rasterize: K has shape {got}, expected ({lead}C, 3, 3)")
-    C = K.shape[-3]
-    _check("K", K, (*Bsz, C, 3, 3), f"({lead}C, 3, 3)")
-    _check("T_cam_from_world", T_cam_from_world, (*Bsz, C, 4, 4), f"({lead}C, 4, 4)", "(one per camera of K)")
-    for name, v in (("width", width), ("height", height)):
-        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-            raise RenderInputError(f"rasterize: {name} must be a positive int (px), got {v!r}")
     tensors = {
         "means": means,
         "quats": quats,
@@ -127,6 +107,54 @@ def rasterize(
         "K": K,
         "T_cam_from_world": T_cam_from_world,
     }
+    batched = _check_inputs(tensors, width, height)
+    bg = _background(background, means, K.shape[:-2], batched)
+    if backend not in ("auto", "torch", "gsplat", "dense"):
+        raise RenderInputError(f"rasterize: backend must be 'auto', 'torch', 'gsplat' or 'dense', got {backend!r}")
+    if backend == "auto":
+        backend = "gsplat" if gsplat_backend.usable(means, K) else "torch"
+
+    args = tuple(tensors.values())  # in rasterize's argument order
+    if not batched:
+        args = tuple(a[None] for a in args)
+        bg = bg[None]
+    if backend == "torch":
+        rgb, alpha, depth = rasterize_tiles(*args, width, height, bg)
+    elif backend == "dense":
+        rgb, alpha, depth = rasterize_dense(*args, width, height, bg)
+    else:
+        rgb, alpha, depth = gsplat_backend.rasterize_gsplat(*args, width, height, bg)
+    if not batched:
+        rgb, alpha, depth = rgb[0], alpha[0], depth[0]
+    return rgb, alpha, depth
+
+
+def _check_inputs(tensors: dict[str, Tensor], width: int, height: int) -> bool:
+    """Check :func:`rasterize`'s tensors (by argument name), sizes, devices, dtypes and K; True when the
+    inputs are batched."""
+    means, K = tensors["means"], tensors["K"]
+    if not isinstance(means, Tensor) or means.dim() not in (2, 3):
+        got = _shape(means) if isinstance(means, Tensor) else type(means).__name__
+        raise RenderInputError(f"rasterize: means has shape {got}, expected (N, 3) or (B, N, 3)")
+    batched = means.dim() == 3
+    lead = "B, " if batched else ""
+    Bsz = (means.shape[0],) if batched else ()
+    N = means.shape[-2]
+    _check("means", means, (*Bsz, N, 3), f"({lead}N, 3)")
+    _check("quats", tensors["quats"], (*Bsz, N, 4), f"({lead}N, 4)", "(x, y, z, w)")
+    _check("scales", tensors["scales"], (*Bsz, N, 3), f"({lead}N, 3)", "(standard deviations, m)")
+    _check("opacities", tensors["opacities"], (*Bsz, N), f"({lead}N,)")
+    _check("colors", tensors["colors"], (*Bsz, N, 3), f"({lead}N, 3)", "(RGB)")
+    if not isinstance(K, Tensor) or K.dim() != len(Bsz) + 3:
+        got = _shape(K) if isinstance(K, Tensor) else type(K).__name__
+        raise RenderInputError(f"rasterize: K has shape {got}, expected ({lead}C, 3, 3)")
+    C = K.shape[-3]
+    _check("K", K, (*Bsz, C, 3, 3), f"({lead}C, 3, 3)")
+    T = tensors["T_cam_from_world"]
+    _check("T_cam_from_world", T, (*Bsz, C, 4, 4), f"({lead}C, 4, 4)", "(one per camera of K)")
+    for name, v in (("width", width), ("height", height)):
+        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+            raise RenderInputError(f"rasterize: {name} must be a positive int (px), got {v!r}")
     for name, t in tensors.items():
         if t.device != means.device:
             raise RenderInputError(f"rasterize: {name} is on {t.device} but means is on {means.device}")
@@ -139,36 +167,21 @@ def rasterize(
             raise RenderInputError(
                 "rasterize: K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0 (pixels)"
             )
+    return batched
 
-    target = (*Bsz, C, 3)
+
+def _background(background: Tensor | None, means: Tensor, cams: torch.Size, batched: bool) -> Tensor:
+    """``background`` expanded to ``(*cams, 3)`` (``cams`` = ``(C,)`` or ``(B, C)``) in means' dtype and
+    device; black when None."""
+    target = (*cams, 3)
     if background is None:
-        bg = torch.zeros(target, dtype=means.dtype, device=means.device)
-    else:
-        if not isinstance(background, Tensor):
-            background = torch.as_tensor(background, dtype=means.dtype, device=means.device)
-        try:
-            bg = background.to(device=means.device, dtype=means.dtype).expand(target)
-        except RuntimeError:
-            raise RenderInputError(
-                f"rasterize: background has shape {_shape(background)}, expected something that broadcasts "
-                f"to {'(B, C, 3)' if batched else '(C, 3)'} = {target}, e.g. (3,)"
-            ) from None
-
-    if backend not in ("auto", "torch", "gsplat", "dense"):
-        raise RenderInputError(f"rasterize: backend must be 'auto', 'torch', 'gsplat' or 'dense', got {backend!r}")
-    if backend == "auto":
-        backend = "gsplat" if gsplat_backend.usable(means, K) else "torch"
-
-    args = (means, quats, scales, opacities, colors, K, T_cam_from_world)
-    if not batched:
-        args = tuple(a[None] for a in args)  # type: ignore[assignment]
-        bg = bg[None]
-    if backend == "torch":
-        rgb, alpha, depth = rasterize_tiles(*args, width, height, bg)
-    elif backend == "dense":
-        rgb, alpha, depth = rasterize_dense(*args, width, height, bg)
-    else:
-        rgb, alpha, depth = gsplat_backend.rasterize_gsplat(*args, width, height, bg)
-    if not batched:
-        rgb, alpha, depth = rgb[0], alpha[0], depth[0]
-    return rgb, alpha, depth
+        return torch.zeros(target, dtype=means.dtype, device=means.device)
+    if not isinstance(background, Tensor):
+        background = torch.as_tensor(background, dtype=means.dtype, device=means.device)
+    try:
+        return background.to(device=means.device, dtype=means.dtype).expand(target)
+    except RuntimeError:
+        raise RenderInputError(
+            f"rasterize: background has shape {_shape(background)}, expected something that broadcasts "
+            f"to {'(B, C, 3)' if batched else '(C, 3)'} = {target}, e.g. (3,)"
+        ) from None

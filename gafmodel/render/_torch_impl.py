@@ -14,6 +14,8 @@ from torch import Tensor
 from gafmodel.render.projection import ALPHA_MIN, T_MIN, alpha_from_offsets, project_gaussians
 
 
+# Same signature as gafmodel.render.tiles.rasterize_tiles on purpose (gsplat-style twins, tested against
+# each other in tests/test_render.py).
 def rasterize_dense(
     means: Tensor,
     quats: Tensor,

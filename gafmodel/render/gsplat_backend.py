@@ -77,6 +77,7 @@ def gsplat_arguments(
     return {k: v.float().contiguous() for k, v in args.items()}  # gsplat's kernels are float32
 
 
+# Same signature as gafmodel.render.tiles.rasterize_tiles (plus the module) on purpose (gsplat-style twins).
 def _call_gsplat(
     gsplat: ModuleType,
     means: Tensor,
@@ -112,6 +113,8 @@ def _call_gsplat(
     return torch.stack(rgbs), torch.stack(alphas), torch.stack(depths)
 
 
+# Same signature as gafmodel.render.tiles.rasterize_tiles on purpose (gsplat-style twins, tested against
+# each other in tests/test_render.py).
 def rasterize_gsplat(
     means: Tensor,
     quats: Tensor,

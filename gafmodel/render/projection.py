@@ -11,7 +11,6 @@ leading batch dimension ``B`` (the public API adds it when the caller has none).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -32,13 +31,6 @@ T_MIN = 1e-4
 nor is anything behind it (the rule of the 3DGS and gsplat kernels)."""
 FRUSTUM_SLACK = 0.3
 """The Jacobian's x/z, y/z are clamped to the image plus this fraction of the half field of view."""
-
-
-def quat_scale_to_covariance(quats: Tensor, scales: Tensor) -> Tensor:
-    """3D covariances ``(..., N, 3, 3)`` (m^2) ``R diag(s^2) R^T`` from quats ``(..., N, 4)`` x, y, z, w
-    (normalised here) and standard deviations ``(..., N, 3)`` (m)."""
-    M = quat_to_matrix(quats) * scales[..., None, :]
-    return M @ M.transpose(-1, -2)
 
 
 @dataclass
@@ -102,6 +94,7 @@ def project_gaussians(
     return _project(means, quats, scales, opacities, K, T_cam_from_world, width, height)
 
 
+# Same signature as project_gaussians on purpose (its maths; _ProjectFunction.forward adds keep).
 def _project(
     means: Tensor,
     quats: Tensor,
@@ -134,15 +127,7 @@ def _project(
     z_safe = torch.where(near_ok, z, torch.ones_like(z))
     rz = 1.0 / z_safe
     xn, yn = x * rz, y * rz
-    # The image spans u in [-0.5, width - 0.5], v in [-0.5, height - 0.5] (integer pixel centres).
-    tan_x = 0.5 * width / fx
-    tan_y = 0.5 * height / fy
-    lim_x_pos = (width - 0.5 - cx) / fx + FRUSTUM_SLACK * tan_x
-    lim_x_neg = (cx + 0.5) / fx + FRUSTUM_SLACK * tan_x
-    lim_y_pos = (height - 0.5 - cy) / fy + FRUSTUM_SLACK * tan_y
-    lim_y_neg = (cy + 0.5) / fy + FRUSTUM_SLACK * tan_y
-    xc = torch.minimum(torch.maximum(xn, -lim_x_neg), lim_x_pos)
-    yc = torch.minimum(torch.maximum(yn, -lim_y_neg), lim_y_pos)
+    xc, yc = _clamp_to_frustum(xn, yn, fx, fy, cx, cy, width, height)
 
     # J = [[fx, skew], [0, fy]] @ [[1/z, 0, -xc/z], [0, 1/z, -yc/z]], applied to the rows of M.
     m0, m1, m2 = M[..., 0, :], M[..., 1, :], M[..., 2, :]  # (B, C, N, 3) each
@@ -182,23 +167,50 @@ def _project(
             in_y=(yn == yc),
         )
 
-    with torch.no_grad():
-        o = opacities.detach()[:, None, :].expand_as(z)
-        # Largest Mahalanobis distance^2 with an alpha >= 1/255: o * exp(-q/2) >= 1/255.
-        q_max = 2.0 * torch.log((o * 255.0).clamp_min(1.0))
-        margin = 1e-3  # px: candidates only; the exact alpha test decides
-        rx = torch.sqrt(q_max * cxx.detach()) + margin
-        ry = torch.sqrt(q_max * cyy.detach()) + margin
-        mx, my = means2d.detach().unbind(-1)
-        finite = torch.isfinite(mx) & torch.isfinite(my) & torch.isfinite(rx) & torch.isfinite(ry)
-        big = float(max(width, height) + 1)
-        u0 = torch.ceil((mx - rx).clamp(-big, big)).clamp_min(0)
-        u1 = torch.floor((mx + rx).clamp(-big, big)).clamp_max(width - 1)
-        v0 = torch.ceil((my - ry).clamp(-big, big)).clamp_min(0)
-        v1 = torch.floor((my + ry).clamp(-big, big)).clamp_max(height - 1)
-        visible = near_ok & finite & (o * 255.0 >= 1.0) & (u0 <= u1) & (v0 <= v1) & (det > 0)
-        bbox = torch.stack([u0, u1, v0, v1], dim=-1).to(torch.int64)
+    visible, bbox = _cull_and_bound(opacities, means2d, cov2d, near_ok & (det > 0), width, height)
     return Projected(means2d, conics, z, cov2d, visible, bbox)
+
+
+def _clamp_to_frustum(
+    xn: Tensor, yn: Tensor, fx: Tensor, fy: Tensor, cx: Tensor, cy: Tensor, width: int, height: int
+) -> tuple[Tensor, Tensor]:
+    """Normalised coordinates ``x/z``, ``y/z`` ``(B, C, N)`` clamped to the image plus
+    :data:`FRUSTUM_SLACK` of the half field of view per side (``fx`` .. ``cy``: ``(B, C, 1)``, px)."""
+    # The image spans u in [-0.5, width - 0.5], v in [-0.5, height - 0.5] (integer pixel centres).
+    tan_x = 0.5 * width / fx
+    tan_y = 0.5 * height / fy
+    lim_x_pos = (width - 0.5 - cx) / fx + FRUSTUM_SLACK * tan_x
+    lim_x_neg = (cx + 0.5) / fx + FRUSTUM_SLACK * tan_x
+    lim_y_pos = (height - 0.5 - cy) / fy + FRUSTUM_SLACK * tan_y
+    lim_y_neg = (cy + 0.5) / fy + FRUSTUM_SLACK * tan_y
+    xc = torch.minimum(torch.maximum(xn, -lim_x_neg), lim_x_pos)
+    yc = torch.minimum(torch.maximum(yn, -lim_y_neg), lim_y_pos)
+    return xc, yc
+
+
+@torch.no_grad()
+def _cull_and_bound(
+    opacities: Tensor, means2d: Tensor, cov2d: Tensor, ok: Tensor, width: int, height: int
+) -> tuple[Tensor, Tensor]:
+    """:attr:`Projected.visible` and :attr:`Projected.bbox` from the opacities ``(B, N)``, the screen
+    centres ``(B, C, N, 2)`` and covariances ``(B, C, N, 3)`` (px, px^2); ``ok (B, C, N)``: in front of
+    the near plane with a positive-definite covariance."""
+    o = opacities.detach()[:, None, :].expand_as(ok)
+    # Largest Mahalanobis distance^2 with an alpha >= 1/255: o * exp(-q/2) >= 1/255.
+    q_max = 2.0 * torch.log((o * 255.0).clamp_min(1.0))
+    margin = 1e-3  # px: candidates only; the exact alpha test decides
+    rx = torch.sqrt(q_max * cov2d[..., 0].detach()) + margin
+    ry = torch.sqrt(q_max * cov2d[..., 2].detach()) + margin
+    mx, my = means2d.detach().unbind(-1)
+    finite = torch.isfinite(mx) & torch.isfinite(my) & torch.isfinite(rx) & torch.isfinite(ry)
+    big = float(max(width, height) + 1)
+    u0 = torch.ceil((mx - rx).clamp(-big, big)).clamp_min(0)
+    u1 = torch.floor((mx + rx).clamp(-big, big)).clamp_max(width - 1)
+    v0 = torch.ceil((my - ry).clamp(-big, big)).clamp_min(0)
+    v1 = torch.floor((my + ry).clamp(-big, big)).clamp_max(height - 1)
+    visible = ok & finite & (o * 255.0 >= 1.0) & (u0 <= u1) & (v0 <= v1)
+    bbox = torch.stack([u0, u1, v0, v1], dim=-1).to(torch.int64)
+    return visible, bbox
 
 
 class _ProjectFunction(torch.autograd.Function):
@@ -278,6 +290,3 @@ def alpha_from_offsets(dx: Tensor, dy: Tensor, conic: Tensor, opacity: Tensor) -
     a, b, c = conic.unbind(-1)
     q = a * dx * dx + 2.0 * b * dx * dy + c * dy * dy
     return torch.clamp(opacity * torch.exp(-0.5 * q), max=ALPHA_MAX)
-
-
-LOG_T_MIN = math.log(T_MIN)

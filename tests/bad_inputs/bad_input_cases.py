@@ -92,7 +92,7 @@ class Sources:
         """One ``gafdata sim`` push_button episode at 32x32 with no novel views."""
 
         def build(d: Path) -> Path:
-            from gafdata.cli import main
+            from gaf.cli import main
 
             argv = ["sim", "--task", "push_button", "--episodes", "1", "--out", str(d / "demos")]
             assert main([*argv, "--size", "32x32", "--novel", "0"]) == 0

@@ -16,13 +16,13 @@ import pytest
 from bad_input_cases import CASES, Case, Run, Sources
 from gaf_testing import REPO
 
-from gafdata.cli import main
+from gaf.cli import main
 
 #: A child that runs the CLI and reports its own peak RSS (VmHWM: ``ru_maxrss`` of a child would carry
 #: the forking pytest's peak across exec).
 CHILD = (
     "import sys\n"
-    "from gafdata.cli import main\n"
+    "from gaf.cli import main\n"
     "rc = main(sys.argv[1:])\n"
     "hwm = [ln for ln in open('/proc/self/status') if ln.startswith('VmHWM:')][0].split()[1]\n"
     "print('peak_rss_kb', hwm, file=sys.stderr)\n"

@@ -27,7 +27,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
-CALIBRATION_KEY = "observation.calibration"
+from gafdata.profile import CALIB_PER_CAMERA, CALIBRATION_KEY, POSE_DIM
 
 
 @EnvConfig.register_subclass("gaf_pybullet")
@@ -60,7 +60,7 @@ class GafPybulletEnvConfig(EnvConfig):
     features_map: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        from converters.pybullet.tasks import TASKS
+        from gafsim.tasks import TASKS
         from lerobot_env_gaf.env import select_cameras
 
         if self.task not in TASKS:
@@ -69,9 +69,9 @@ class GafPybulletEnvConfig(EnvConfig):
             raise ValueError(f"--env.fps={self.fps}: must divide the 240 Hz physics rate (e.g. 10)")
         cams = select_cameras(self.cameras, self.observation_width, self.observation_height, self.n_novel)
         self.features = {
-            ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(8,)),
-            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(8,)),
-            "calibration": PolicyFeature(type=FeatureType.STATE, shape=(25 * len(cams),)),
+            ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(POSE_DIM,)),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(POSE_DIM,)),
+            "calibration": PolicyFeature(type=FeatureType.STATE, shape=(CALIB_PER_CAMERA * len(cams),)),
         }
         self.features_map = {ACTION: ACTION, "agent_pos": OBS_STATE, "calibration": CALIBRATION_KEY}
         for c in cams:

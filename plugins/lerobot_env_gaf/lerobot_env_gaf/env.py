@@ -34,11 +34,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from converters.pybullet.cameras import DEFAULT_NOVEL, DEFAULT_SIZE, default_rig, render
-from converters.pybullet.sim import TaskSim
-from converters.pybullet.tasks import TASKS, make_task
-from gafdata.calibration import pack_calibration
 from gafdata.errors import GafDataError
+from gafdata.profile import CALIB_PER_CAMERA, POSE_DIM, pack_calibration
+from gafsim.cameras import DEFAULT_NOVEL, DEFAULT_SIZE, default_rig, render
+from gafsim.sim import TaskSim
+from gafsim.tasks import TASKS, make_task
 
 ENV_NAMESPACE = "gaf_pybullet"
 
@@ -111,8 +111,8 @@ class GafPybulletEnv(gym.Env):
             "pixels": spaces.Dict(
                 {c.name: spaces.Box(0, 255, (c.height, c.width, 3), np.uint8) for c in self.cams}
             ),
-            "agent_pos": spaces.Box(-np.inf, np.inf, (8,), np.float32),
-            "calibration": spaces.Box(-np.inf, np.inf, (25 * len(self.cams),), np.float32),
+            "agent_pos": spaces.Box(-np.inf, np.inf, (POSE_DIM,), np.float32),
+            "calibration": spaces.Box(-np.inf, np.inf, (CALIB_PER_CAMERA * len(self.cams),), np.float32),
         }
         if privileged:
             n = len(self._task_cls.param_names)
@@ -174,7 +174,7 @@ class GafPybulletEnv(gym.Env):
         """
         assert self.sim is not None
         a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (8,) or not np.all(np.isfinite(a)):
+        if a.shape != (POSE_DIM,) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be 8 finite values (x y z qx qy qz qw gripper), got {a}")
         low = self.action_space.low.astype(np.float64)
         high = self.action_space.high.astype(np.float64)

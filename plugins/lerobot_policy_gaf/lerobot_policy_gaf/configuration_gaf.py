@@ -8,11 +8,30 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import FeatureType
 from lerobot.optim import AdamWConfig, DiffuserSchedulerConfig
 
+from gafdata.profile import CALIBRATION_KEY, STATE_KEY
+from gafdata.profile import IMAGE_KEY_PREFIX as IMAGE_PREFIX
+from gafmodel.config import GRIPPER_TOKENS, GafModelConfig
+from gafmodel.gripper import MESH_KINDS
+from gafmodel.refiner.diffusion import REFINER_PRESETS, X0_SOURCES, RefinerConfig
+from gafmodel.training import WorldModelLossConfig
+
 STAGES = ("world_model", "refiner")
 SIZES = ("tiny", "base", "large")
-CALIBRATION_KEY = "observation.calibration"
-STATE_KEY = "observation.state"
-IMAGE_PREFIX = "observation.images."
+_LOSS = WorldModelLossConfig()
+_REFINER = RefinerConfig()
+_WORLD_MODEL = GafModelConfig()
+
+REFINER_FLAGS: dict[str, str] = {
+    "translation_range": "translation_range",
+    "rotation_range": "rotation_range",
+    "num_train_timesteps": "num_train_timesteps",
+    "num_inference_steps": "num_inference_steps",
+    "init_noise_level": "init_noise_level",
+    "guidance_mesh": "mesh",
+    "refiner_x0_source": "x0_source",
+}
+"""``GafConfig`` fields handed unchanged to the :class:`RefinerConfig` field they name (their defaults are
+read from it); :meth:`GafConfig.refiner_config` derives the others from the cameras, horizon and size."""
 
 
 @PreTrainedConfig.register_subclass("gaf")
@@ -117,32 +136,34 @@ class GafConfig(PreTrainedConfig):
     world_model_cameras: list[str] = field(default_factory=lambda: ["front_left", "front_right"])
     target_cameras: list[str] | None = None
     calibration_names: list[str] = field(default_factory=list)
-    num_train_timesteps: int = 50
-    num_inference_steps: int = 3
-    init_noise_level: float = 0.1
+    # Refiner flags (_REFINER.*): their defaults are RefinerConfig's, stated there once (see REFINER_FLAGS).
+    num_train_timesteps: int = _REFINER.num_train_timesteps
+    num_inference_steps: int = _REFINER.num_inference_steps
+    init_noise_level: float = _REFINER.init_noise_level
     refiner_ema_decay: float = 0.995
     action_norm: str = "dataset"
     action_low: list[float] | None = None
     action_high: list[float] | None = None
-    translation_range: float = 0.15
-    rotation_range: float = 0.8
-    guidance_gaf_render: bool = False
+    translation_range: float = _REFINER.translation_range
+    rotation_range: float = _REFINER.rotation_range
+    guidance_gaf_render: bool = _REFINER.gaf_channels
     guidance_gaf_time: str = "now"
     guidance_real_cameras: list[str] = field(default_factory=lambda: ["wrist"])
-    guidance_mesh: str = "collision"
+    guidance_mesh: str = _REFINER.mesh
     refiner_image_size: int | None = None
-    refiner_x0_source: str = "points"
+    refiner_x0_source: str = _REFINER.x0_source
     scene_priors: bool = True
     prior_plane_height: float | None = None
-    lpips_weight: float = 0.05
-    loss_pyramid: list[int] = field(default_factory=lambda: [1])
-    motion_supervision: bool = True
-    loss_gripper_flow: float = 1.0
-    loss_gripper_depth: float = 0.1
-    loss_gripper_future: float = 1.0
-    gripper_token: str = "off"
-    loss_gripper_token: float = 1.0
-    loss_gripper_mask: float = 0.1
+    # The world-model loss: defaults from gafmodel.training.WorldModelLossConfig (stated there once).
+    lpips_weight: float = _LOSS.lpips_weight
+    loss_pyramid: list[int] = field(default_factory=lambda: list(_LOSS.pyramid))
+    motion_supervision: bool = _LOSS.motion_supervision
+    loss_gripper_flow: float = _LOSS.gripper_flow
+    loss_gripper_depth: float = _LOSS.gripper_depth
+    loss_gripper_future: float = _LOSS.gripper_future
+    gripper_token: str = _WORLD_MODEL.gripper_token
+    loss_gripper_token: float = _LOSS.gripper_token
+    loss_gripper_mask: float = _LOSS.gripper_mask
     render_backend: str = "auto"
     render_background: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0])
     optimizer_lr: float | None = None
@@ -189,30 +210,55 @@ class GafConfig(PreTrainedConfig):
             raise ValueError(f"policy.init_noise_level must be in (0, 1], got {self.init_noise_level}")
         if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
             raise ValueError("policy.num_inference_steps must be in [1, policy.num_train_timesteps]")
-        if self.refiner_x0_source not in ("points", "eps"):
+        if self.refiner_x0_source not in X0_SOURCES:
             raise ValueError(f"policy.refiner_x0_source must be 'points' or 'eps', got {self.refiner_x0_source!r}")
         if self.guidance_gaf_time not in ("now", "future"):
             raise ValueError(f"policy.guidance_gaf_time must be 'now' or 'future', got {self.guidance_gaf_time!r}")
-        if self.gripper_token not in ("off", "images", "images+state"):
+        if self.gripper_token not in GRIPPER_TOKENS:
             raise ValueError(
                 f"policy.gripper_token must be 'off', 'images' or 'images+state', got {self.gripper_token!r}"
             )
         bad = {k: v for k, v in self.gripper_loss_weights().items() if not v >= 0}
         if bad:
             raise ValueError(f"policy gripper loss weights must be >= 0, got {bad}")
-        if self.guidance_mesh not in ("collision", "visual"):
+        if self.guidance_mesh not in MESH_KINDS:
             raise ValueError(f"policy.guidance_mesh must be 'collision' or 'visual', got {self.guidance_mesh!r}")
+
+    def world_model_config(self) -> GafModelConfig:
+        """The world model's :class:`GafModelConfig`: the ``model_size`` preset with ``gripper_token``."""
+        return GafModelConfig.preset(self.model_size, gripper_token=self.gripper_token)
+
+    def refiner_config(self) -> RefinerConfig:
+        """The refiner's :class:`RefinerConfig`: the ``model_size`` preset, the :data:`REFINER_FLAGS` fields,
+        one guidance camera per ``input_cameras``, ``n_action_steps`` as the horizon, the guidance side
+        (``refiner_image_size`` or the preset's, capped at the camera's ``(H, W)``), GAF channels only with a
+        world model, and the action bounds only with ``action_norm=dataset``. Needs ``input_features``."""
+        _, H, W = self.image_shape
+        side = self.refiner_image_size or REFINER_PRESETS[self.model_size]["image_size"][0]
+        norm = self.action_norm == "dataset" and self.action_low is not None
+        return RefinerConfig.preset(
+            self.model_size,
+            image_size=(min(side, H), min(side, W)),
+            n_cameras=len(self.input_cameras),
+            horizon=self.n_action_steps,
+            gaf_channels=self.guidance_gaf_render and self.use_world_model,
+            action_low=tuple(self.action_low) if norm and self.action_low else None,
+            action_high=tuple(self.action_high) if norm and self.action_high else None,
+            **{dst: getattr(self, src) for src, dst in REFINER_FLAGS.items()},
+        )
+
+    def world_model_loss(self) -> WorldModelLossConfig:
+        """The world-model stage's loss settings (``lpips_weight``, ``loss_pyramid``, ``loss_gripper_*``)."""
+        return WorldModelLossConfig(
+            lpips_weight=self.lpips_weight, pyramid=tuple(int(s) for s in self.loss_pyramid),
+            motion_supervision=self.motion_supervision, gripper_flow=self.loss_gripper_flow,
+            gripper_depth=self.loss_gripper_depth, gripper_future=self.loss_gripper_future,
+            gripper_token=self.loss_gripper_token, gripper_mask=self.loss_gripper_mask,
+        )  # fmt: skip
 
     def gripper_loss_weights(self) -> dict[str, float]:
         """``GafLoss`` keyword arguments of the motion supervision (all 0 without ``motion_supervision``)."""
-        on = self.motion_supervision
-        return {
-            "gripper_flow_weight": self.loss_gripper_flow if on else 0.0,
-            "gripper_depth_weight": self.loss_gripper_depth if on else 0.0,
-            "gripper_future_weight": self.loss_gripper_future if on else 0.0,
-            "gripper_token_weight": self.loss_gripper_token if on else 0.0,
-            "gripper_mask_weight": self.loss_gripper_mask if on else 0.0,
-        }
+        return self.world_model_loss().gripper_weights()
 
     # -- LeRobot hooks -------------------------------------------------------------------------------
     @property

@@ -23,38 +23,34 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor
 
 from gafdata.errors import GafDataError
-from gafmodel.config import GafModelConfig
+from gafdata.profile import (
+    ACTION_KEY,
+    CALIBRATION_KEY,
+    STATE_KEY,
+    calibration_layout,
+    image_key,
+    unpack_calibration_by_name,
+)
 from gafmodel.distributed import from_rank0
-from gafmodel.geometry import invert_transform, matrix_to_pose, pose_to_matrix
+from gafmodel.geometry import invert_transform, pose8_from_matrix, pose8_to_matrix
 from gafmodel.gripper import render_gripper_in_views
 from gafmodel.init_action import init_action, predicted_opening
 from gafmodel.motion_supervision import ee_from_state
 from gafmodel.refiner.diffusion import (
-    REFINER_PRESETS,
     ActionRefiner,
-    RefinerConfig,
     RefinerInputs,
     absolute_from_relative,
     relative_from_absolute,
 )
 from gafmodel.world_model import GaussianActionField, split_pair
 
-from .configuration_gaf import CALIBRATION_KEY, IMAGE_PREFIX, STATE_KEY, GafConfig
+from .configuration_gaf import GafConfig
 
 log = logging.getLogger(__name__)
-ACTION_KEY = "action"
 
 
 class WorldModelNotFoundError(GafDataError):
     """``world_model_path`` names no loadable world-model checkpoint."""
-
-
-def calibration_layout(names: list[str]) -> dict[str, tuple[list[int], list[int]]]:
-    """Per camera, the indices of its 9 K and 16 T values in ``observation.calibration``
-    (:func:`gafdata.calibration.calibration_layout`, the owner of the layout)."""
-    from gafdata.calibration import calibration_layout as layout
-
-    return layout(names)
 
 
 def _resolve_checkpoint(path: str) -> Path:
@@ -93,8 +89,8 @@ def dataset_action_bounds(root: str | Path, horizon: int) -> tuple[list[float], 
     if ds.state is None or ds.action is None:
         raise GafDataError(f"{root}: no observation.state / action columns; use --policy.action_norm=fixed")
     state, action = torch.from_numpy(ds.state).double(), torch.from_numpy(ds.action).double()
-    T_state = pose_to_matrix(state[:, :3], state[:, 3:7])
-    T_action = pose_to_matrix(action[:, :3], action[:, 3:7])
+    T_state, _ = pose8_to_matrix(state)
+    T_action, _ = pose8_to_matrix(action)
     rel = []
     for ep in ds.episodes:
         for s in range(min(horizon, ep.length)):
@@ -120,10 +116,9 @@ class GafPolicy(PreTrainedPolicy):
         config.validate_features()
         self.config: GafConfig = config
         self._layout = calibration_layout(config.calibration_names) if config.calibration_names else {}
-        size = config.model_size
         self.gaf: GaussianActionField | None = None
         if config.use_world_model:
-            self.gaf = GaussianActionField(GafModelConfig.preset(size, gripper_token=config.gripper_token))
+            self.gaf = GaussianActionField(config.world_model_config())
         self.refiner: ActionRefiner | None = None
         if config.stage == "refiner":
             if config.action_norm == "dataset" and config.action_low is None and dataset_meta is not None:
@@ -132,27 +127,7 @@ class GafPolicy(PreTrainedPolicy):
                 )
                 log.info("refiner action bounds from %s: low %s, high %s", dataset_meta.root,
                          config.action_low, config.action_high)  # fmt: skip
-            norm = config.action_norm == "dataset" and config.action_low is not None
-            _, H, W = config.image_shape
-            side = config.refiner_image_size or REFINER_PRESETS[size]["image_size"][0]
-            self.refiner = ActionRefiner(
-                RefinerConfig.preset(
-                    size,
-                    image_size=(min(side, H), min(side, W)),
-                    n_cameras=len(config.input_cameras),
-                    horizon=config.n_action_steps,
-                    gaf_channels=config.guidance_gaf_render and config.use_world_model,
-                    translation_range=config.translation_range,
-                    rotation_range=config.rotation_range,
-                    num_train_timesteps=config.num_train_timesteps,
-                    num_inference_steps=config.num_inference_steps,
-                    init_noise_level=config.init_noise_level,
-                    mesh=config.guidance_mesh,
-                    x0_source=config.refiner_x0_source,
-                    action_low=tuple(config.action_low) if norm and config.action_low else None,
-                    action_high=tuple(config.action_high) if norm and config.action_high else None,
-                )
-            )
+            self.refiner = ActionRefiner(config.refiner_config())
             # EMA of the refiner's weights, used for sampling (saved with the checkpoint).
             self.refiner_ema: ActionRefiner | None = None
             if config.refiner_ema_decay > 0:
@@ -182,7 +157,7 @@ class GafPolicy(PreTrainedPolicy):
         LeRobot's default validates the card against huggingface.co; ours is rendered offline and
         carries the architecture, training data and steps.
         """
-        from gafdata.cards import policy_model_card
+        from lerobot_policy_gaf.model_card import policy_model_card
 
         return policy_model_card(self, cfg, repo_id=getattr(self.config, "repo_id", None))
 
@@ -219,7 +194,7 @@ class GafPolicy(PreTrainedPolicy):
         if token != self.config.gripper_token:  # the refiner's GAF is the world model's: adopt its token
             log.info("GAF world model %s has gripper_token=%s: using it", ckpt, token)
             self.config.gripper_token = token
-            self.gaf = GaussianActionField(GafModelConfig.preset(self.config.model_size, gripper_token=token))
+            self.gaf = GaussianActionField(self.config.world_model_config())
         state = load_file(str(ckpt / "model.safetensors"))
         sub = {k[len("gaf.") :]: v for k, v in state.items() if k.startswith("gaf.")}
         if not sub:
@@ -268,7 +243,7 @@ class GafPolicy(PreTrainedPolicy):
         """``images (*, C, 3, H, W)``, ``K (*, C, 3, 3)``, ``T_cam_from_world (*, C, 4, 4)`` for ``cams``."""
         if not self._layout:
             raise GafDataError("observation.calibration has no element names; set policy.calibration_names")
-        missing = [c for c in cams if c not in self._layout or IMAGE_PREFIX + c not in batch]
+        missing = [c for c in cams if c not in self._layout or image_key(c) not in batch]
         if missing:
             raise GafDataError(
                 f"cameras {missing}: no image or calibration in the batch (calibration has {sorted(self._layout)})"
@@ -280,11 +255,10 @@ class GafPolicy(PreTrainedPolicy):
                 f"{len(self.config.calibration_names)} (cameras {list(self._layout)}); give it the dataset's "
                 "cameras in the dataset's order (gaf_pybullet: --env.cameras=all --env.n_novel=<dataset's>)"
             )
-        images = torch.stack([batch[IMAGE_PREFIX + c].float() for c in cams], dim=-4)
+        images = torch.stack([batch[image_key(c)].float() for c in cams], dim=-4)
         if calib.dim() < images.dim() - 3:  # LeRobot's batching step leaves unknown 1-D keys unbatched
             calib = calib.expand(*images.shape[:-4], calib.shape[-1])
-        K = torch.stack([calib[..., self._layout[c][0]].unflatten(-1, (3, 3)) for c in cams], dim=-3)
-        T = torch.stack([calib[..., self._layout[c][1]].unflatten(-1, (4, 4)) for c in cams], dim=-3)
+        K, T = unpack_calibration_by_name(calib, self._layout, cams)
         return images, K, T
 
     @staticmethod
@@ -299,12 +273,11 @@ class GafPolicy(PreTrainedPolicy):
         return self._forward_refiner(batch)
 
     def _forward_world_model(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Any]]:
-        from gafmodel.losses import GafLoss
-        from gafmodel.world_model import render_targets
+        from gafmodel.training import pair_loss, render_pair
 
         assert self.gaf is not None
         cfg = self.config
-        all_cams = [c for c in self._layout if IMAGE_PREFIX + c in batch]
+        all_cams = [c for c in self._layout if image_key(c) in batch]
         images, K, T = self._camera_tensors(batch, all_cams)
         if images.dim() != 6 or images.shape[1] != 2:
             raise GafDataError(
@@ -321,32 +294,16 @@ class GafPolicy(PreTrainedPolicy):
             # Under DDP every rank starts from rank 0's first sample (that of one process at the global
             # batch): the priors set weights, which DDP does not synchronise after its first broadcast.
             self.gaf.set_scene_priors(from_rank0(pair.T_cam_from_world_inputs[0]), cfg.prior_plane_height)
-        g = self.gaf.predict(pair)
         background = torch.tensor(cfg.render_background, dtype=pair.targets.dtype, device=pair.targets.device)
-        rendered, _ = render_targets(g, pair, background=background, backend=cfg.render_backend)
-        pad = batch.get(IMAGE_PREFIX + cfg.world_model_cameras[0] + "_is_pad")
+        pad = batch.get(image_key(cfg.world_model_cameras[0]) + "_is_pad")
         future_ok = (~pad[:, 1].bool()) if pad is not None else torch.ones(images.shape[0], dtype=torch.bool)
-        future_ok = future_ok.to(rendered.device)
-        # Padded futures (past the episode's end) contribute nothing: their render is replaced by the target.
-        fut = torch.where(future_ok[:, None, None, None, None], rendered[:, 1], pair.targets[:, 1])
-        rendered = torch.stack([rendered[:, 0], fut], dim=1)
+        future_ok = future_ok.to(pair.targets.device)
+        # Padded futures (past the episode's end) contribute nothing: neither their render nor their motion.
+        g, rendered = render_pair(self.gaf, pair, background, cfg.render_backend, future_ok)
         if self._loss_fn is None:
             # Built at the first step, after the policy has moved: LPIPS's VGG goes to the batch's device.
-            self._loss_fn = GafLoss(
-                lpips_weight=cfg.lpips_weight, pyramid=tuple(cfg.loss_pyramid), **cfg.gripper_loss_weights()
-            ).to(rendered.device)
-        gripper = None
-        if self._loss_fn.uses_gripper:
-            from gafmodel.motion_supervision import pair_gripper_targets
-
-            gripper = pair_gripper_targets(
-                pair, future_masks=self._loss_fn.gripper_weights["gripper_future"] > 0, mesh=cfg.guidance_mesh
-            )
-            # A padded future (past the episode's end) carries no motion to learn.
-            gripper.mask &= future_ok[:, None]
-            if gripper.future_masks is not None:
-                gripper.future_masks &= future_ok[:, None, None, None]
-        out = self._loss_fn(rendered, pair.targets, g.means, g.delta_means, gripper, gaussians=g)
+            self._loss_fn = cfg.world_model_loss().build().to(rendered.device)
+        out = pair_loss(self._loss_fn, g, rendered, pair, future_ok, mesh=cfg.guidance_mesh)
         info = {k: float(v) for k, v in out.items() if k != "loss"}
         info["future_valid_fraction"] = float(future_ok.float().mean())
         return out["loss"], info
@@ -390,7 +347,7 @@ class GafPolicy(PreTrainedPolicy):
         action = batch[ACTION_KEY].float()
         if action.dim() != 3:
             raise GafDataError(f"stage refiner needs action chunks (B, S, 8), got {tuple(action.shape)}")
-        T_world_from_target = pose_to_matrix(action[..., :3], action[..., 3:7])
+        T_world_from_target, _ = pose8_to_matrix(action)
         T_rel = relative_from_absolute(inp.T_world_from_ee, T_world_from_target)
         pad = batch.get(ACTION_KEY + "_is_pad")
         valid = None if pad is None else ~pad.bool()
@@ -505,8 +462,7 @@ class GafPolicy(PreTrainedPolicy):
             T_target, grip = T_init, grip_init
         else:
             T_target, grip = self._refine(batch, T_world_from_ee, T_init, gauss, tm)
-        pos, quat = matrix_to_pose(T_target)
-        return torch.cat([pos, quat, grip[..., None].to(pos.dtype)], dim=-1).float()
+        return pose8_from_matrix(T_target, grip).float()
 
     def _refine(
         self,
@@ -537,10 +493,9 @@ class GafPolicy(PreTrainedPolicy):
         T_world_from_ee, _ = self._ee(batch[STATE_KEY])
         T_init = None
         if init_chunk is not None:
-            T_init = pose_to_matrix(init_chunk[..., :3].float(), init_chunk[..., 3:7].float())
+            T_init, _ = pose8_to_matrix(init_chunk.float())
         T_target, grip = self._refine(batch, T_world_from_ee, T_init)
-        pos, quat = matrix_to_pose(T_target)
-        return torch.cat([pos, quat, grip[..., None].to(pos.dtype)], dim=-1).float()
+        return pose8_from_matrix(T_target, grip).float()
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:

@@ -13,9 +13,11 @@ import torch
 from lerobot.processor import NormalizerProcessorStep, PolicyAction, PolicyProcessorPipeline
 from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
 
-from .configuration_gaf import CALIBRATION_KEY, GafConfig
+from gafdata.profile import CALIBRATION_KEY, MASK_KEY_PREFIX
 
-PASS_THROUGH_PREFIXES = (CALIBRATION_KEY, "masks.")
+from .configuration_gaf import GafConfig
+
+PASS_THROUGH_PREFIXES = (CALIBRATION_KEY, MASK_KEY_PREFIX)
 
 
 def make_gaf_pre_post_processors(

@@ -1,0 +1,79 @@
+"""Command-line options shared by the world-model scripts (``scripts/overfit_world_model.py``,
+``scripts/eval_world_model.py``): the start, the targets per step and the loss.
+
+Each ``add_*`` function adds its options to a parser; :func:`loss_config` and :func:`start_plane_height`
+turn the parsed options into the arguments of :mod:`gafmodel.training`. The loss's defaults are
+:class:`gafmodel.training.WorldModelLossConfig`'s, except the pyramid (:data:`gafmodel.training.SCRIPT_PYRAMID`).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from gafmodel.training import SCRIPT_PYRAMID, WorldModelLossConfig
+
+_DEFAULT = WorldModelLossConfig()
+
+
+def parse_sizes(text: str) -> tuple[int, ...]:
+    """``"1,2,4,8"`` -> ``(1, 2, 4, 8)`` (for ``--pyramid``)."""
+    try:
+        sizes = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers such as 1,2,4,8, got {text!r}") from None
+    if not sizes or min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"box sizes must be >= 1, got {text!r}")
+    return sizes
+
+
+def add_start_arguments(ap: argparse.ArgumentParser) -> None:
+    """Targets per step, backbone rate, the starting geometry and the MSE pyramid."""
+    ap.add_argument(
+        "--views-per-step", type=int, default=99, help="random targets rendered per time step (default all)"
+    )
+    ap.add_argument("--backbone-lr-scale", type=float, default=1.0, help="backbone lr relative to the heads")
+    ap.add_argument("--plane-height", type=float, default=0.0, help="table plane z (m, world) of the start")
+    ap.add_argument("--no-plane", action="store_true", help="start from a constant depth, not the table plane")
+    ap.add_argument(
+        "--scale-max-px", type=float, default=None,
+        help="cap of the Gaussian scales in source-view pixels (default: the preset's, tiny 1; 0 = none)",
+    )  # fmt: skip
+    sizes = ",".join(map(str, SCRIPT_PYRAMID))
+    ap.add_argument(
+        "--pyramid", type=parse_sizes, default=SCRIPT_PYRAMID,
+        help=f"box sizes (px) at which the MSE is summed, comma-separated (default {sizes}; 1 = plain MSE)",
+    )  # fmt: skip
+
+
+def add_loss_arguments(ap: argparse.ArgumentParser) -> None:
+    """The motion-supervision options (see :mod:`gafmodel.motion_supervision`), defaults from
+    :class:`gafmodel.training.WorldModelLossConfig`; ``--paper-loss`` sets them all to 0."""
+    f, d, u = _DEFAULT.gripper_flow, _DEFAULT.gripper_depth, _DEFAULT.gripper_future
+    ap.add_argument("--gripper-flow", type=float, default=f, help=f"gripper flow weight (default {f})")
+    ap.add_argument("--gripper-depth", type=float, default=d, help=f"gripper depth weight (default {d})")
+    ap.add_argument("--gripper-future", type=float, default=u, help=f"gripper-masked future MSE weight (default {u})")
+    ap.add_argument("--paper-loss", action="store_true", help="no motion supervision: the paper's loss only")
+    tw, mw = _DEFAULT.gripper_token, _DEFAULT.gripper_mask
+    ap.add_argument(
+        "--gripper-token", default="off", choices=["off", "images", "images+state"],
+        help="the gripper's motion as one rigid transform (gafmodel.gripper_motion; default off)",
+    )  # fmt: skip
+    ap.add_argument("--gripper-token-weight", type=float, default=tw, help=f"gripper token weight (default {tw})")
+    ap.add_argument("--gripper-mask-weight", type=float, default=mw, help=f"gripper mask BCE weight (default {mw})")
+
+
+def loss_config(args: argparse.Namespace, motion_supervision: bool = True) -> WorldModelLossConfig:
+    """The loss of :func:`add_start_arguments`' ``--pyramid``, :func:`add_loss_arguments`' weights and
+    ``--lpips-weight``; no motion supervision with ``--paper-loss`` or ``motion_supervision=False``
+    (a sample without states)."""
+    return WorldModelLossConfig(
+        lpips_weight=args.lpips_weight, pyramid=tuple(args.pyramid),
+        motion_supervision=motion_supervision and not args.paper_loss,
+        gripper_flow=args.gripper_flow, gripper_depth=args.gripper_depth, gripper_future=args.gripper_future,
+        gripper_token=args.gripper_token_weight, gripper_mask=args.gripper_mask_weight,
+    )  # fmt: skip
+
+
+def start_plane_height(args: argparse.Namespace) -> float | None:
+    """The table plane z (m, world) of the start from :func:`add_start_arguments`' options, None for none."""
+    return None if args.no_plane else args.plane_height
