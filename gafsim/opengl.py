@@ -1,4 +1,4 @@
-"""OpenGL view/projection matrices (as PyBullet hands them out) to and from our camera convention.
+"""OpenGL view/projection matrices (as PyBullet hands them out) into our camera convention.
 
 The one place where OpenGL's camera axes (x right, y up, z backward) and PyBullet's TinyRenderer pixel
 convention meet ours (OpenCV axes, ``K`` 3x3 in pixels, ``T_cam_from_world`` 4x4; see
@@ -54,33 +54,3 @@ def T_cam_from_world_from_opengl_view(V_gl: ArrayLike) -> Array:
     ``np.asarray(V).reshape(4, 4).T`` gives the matrix expected here.
     """
     return T_CV_FROM_GL @ np.asarray(V_gl, dtype=np.float64)
-
-
-def opengl_view_from_T_cam_from_world(T_cam_from_world: ArrayLike) -> Array:
-    """The inverse of :func:`T_cam_from_world_from_opengl_view`: a 4x4 OpenGL view matrix."""
-    return T_CV_FROM_GL @ np.asarray(T_cam_from_world, dtype=np.float64)
-
-
-def opengl_projection_from_K(
-    K: ArrayLike, width: int, height: int, near: float, far: float, renderer: str = "opengl"
-) -> Array:
-    """A 4x4 OpenGL projection matrix that renders with pixel intrinsics ``K`` (no skew).
-
-    ``renderer`` as in :func:`K_from_opengl_projection` (the inverse of it).
-    """
-    K = np.asarray(K, dtype=np.float64)
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    if renderer == "tiny":
-        cx -= TINY_RENDERER_PIXEL_SHIFT[0]
-        cy -= TINY_RENDERER_PIXEL_SHIFT[1]
-    elif renderer != "opengl":
-        raise ValueError(f"renderer {renderer!r}: use 'opengl' or 'tiny'")
-    P = np.zeros((4, 4))
-    P[0, 0] = 2 * fx / width
-    P[1, 1] = 2 * fy / height
-    P[0, 2] = 1.0 - 2 * (cx + 0.5) / width
-    P[1, 2] = 2 * (cy + 0.5) / height - 1.0
-    P[2, 2] = -(far + near) / (far - near)
-    P[2, 3] = -2 * far * near / (far - near)
-    P[3, 2] = -1.0
-    return P

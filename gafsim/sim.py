@@ -95,14 +95,3 @@ class TaskSim:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def run_expert(task: str, seed: int, fps: int = 10, settle: int = 3) -> tuple[bool, int]:
-    """Roll out the expert without cameras; returns (success, number of frames)."""
-    with TaskSim(task, seed, fps) as sim:
-        cmds = sim.expert_commands()
-        for c in cmds:
-            sim.step(c)
-        for _ in range(settle):
-            sim.step(cmds[-1])
-        return sim.success(), len(cmds) + settle

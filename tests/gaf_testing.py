@@ -69,3 +69,49 @@ def pybullet_eval_args(policy: str, out: Path) -> list[str]:
         "--policy.device=cpu",
         f"--output_dir={out}",
     ]
+
+
+# ── helpers only the tests use (the inverses of gafsim.opengl's conversions, the expert without cameras) ──
+
+
+def opengl_view_from_T_cam_from_world(T_cam_from_world):
+    """The inverse of :func:`gafsim.opengl.T_cam_from_world_from_opengl_view`: a 4x4 OpenGL view matrix."""
+    from gafsim.opengl import T_CV_FROM_GL
+
+    return T_CV_FROM_GL @ np.asarray(T_cam_from_world, dtype=np.float64)
+
+
+def opengl_projection_from_K(K, width: int, height: int, near: float, far: float, renderer: str = "opengl"):
+    """A 4x4 OpenGL projection matrix that renders with pixel intrinsics ``K`` (no skew); the inverse of
+    :func:`gafsim.opengl.K_from_opengl_projection` (``renderer`` as there)."""
+    from gafsim.opengl import TINY_RENDERER_PIXEL_SHIFT
+
+    K = np.asarray(K, dtype=np.float64)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if renderer == "tiny":
+        cx -= TINY_RENDERER_PIXEL_SHIFT[0]
+        cy -= TINY_RENDERER_PIXEL_SHIFT[1]
+    elif renderer != "opengl":
+        raise ValueError(f"renderer {renderer!r}: use 'opengl' or 'tiny'")
+    P = np.zeros((4, 4))
+    P[0, 0] = 2 * fx / width
+    P[1, 1] = 2 * fy / height
+    P[0, 2] = 1.0 - 2 * (cx + 0.5) / width
+    P[1, 2] = 2 * (cy + 0.5) / height - 1.0
+    P[2, 2] = -(far + near) / (far - near)
+    P[2, 3] = -2 * far * near / (far - near)
+    P[3, 2] = -1.0
+    return P
+
+
+def run_expert(task: str, seed: int, fps: int = 10, settle: int = 3) -> tuple[bool, int]:
+    """Roll the task's scripted expert out without cameras; returns (success, number of frames)."""
+    from gafsim.sim import TaskSim
+
+    with TaskSim(task, seed, fps) as sim:
+        cmds = sim.expert_commands()
+        for c in cmds:
+            sim.step(c)
+        for _ in range(settle):
+            sim.step(cmds[-1])
+        return sim.success(), len(cmds) + settle

@@ -13,14 +13,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from gaf_testing import opengl_projection_from_K, opengl_view_from_T_cam_from_world
 
 from gafdata.geometry import invert_transform, make_transform, pose_to_matrix
-from gafsim.opengl import (
-    K_from_opengl_projection,
-    T_cam_from_world_from_opengl_view,
-    opengl_projection_from_K,
-    opengl_view_from_T_cam_from_world,
-)
+from gafsim.opengl import K_from_opengl_projection, T_cam_from_world_from_opengl_view
 
 ARM_JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
 FINGER_JOINTS = ["panda_finger_joint1", "panda_finger_joint2"]

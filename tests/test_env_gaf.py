@@ -18,6 +18,7 @@ import lerobot_env_gaf
 import numpy as np
 import pytest
 import torch
+from gaf_testing import run_expert
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.optim.optimizers import AdamConfig
 from lerobot.policies.pretrained import PreTrainedPolicy
@@ -25,7 +26,6 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from gafdata.profile import CALIBRATION_KEY, STATE_KEY, CameraSpec, image_key
 from gafdata.writer import build_features
 from gafsim.cameras import default_rig
-from gafsim.sim import run_expert
 from gafsim.tasks import make_task
 
 # ── a scripted expert as a LeRobot policy (test only) ────────────────────

@@ -61,14 +61,16 @@ def test_invert_and_transform_points():
 
 def test_opengl_round_trip_and_projection():
     """A point projected with the OpenGL pipeline lands where K and T_cam_from_world put it."""
+    from gaf_testing import opengl_projection_from_K, opengl_view_from_T_cam_from_world
+
     from gafsim import opengl as gl
 
     W, H = 160, 120
     K = g.intrinsics(150.0, 150.0, 79.5, 59.5)
-    P = gl.opengl_projection_from_K(K, W, H, near=0.01, far=10.0)
+    P = opengl_projection_from_K(K, W, H, near=0.01, far=10.0)
     assert np.allclose(gl.K_from_opengl_projection(P, W, H), K)
     T = g.pose_to_matrix([0.2, 0.1, 1.5], random_quats(1, 9)[0])
-    V = gl.opengl_view_from_T_cam_from_world(T)
+    V = opengl_view_from_T_cam_from_world(T)
     assert np.allclose(gl.T_cam_from_world_from_opengl_view(V), T)
     # Points in front of the camera.
     p_cam = np.array([[0.1, -0.05, 1.0], [-0.3, 0.2, 2.0], [0.0, 0.0, 0.5]])

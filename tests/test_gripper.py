@@ -179,9 +179,9 @@ def test_batch_broadcast_and_errors():
 def _pybullet_segmentation(T_cam_from_world: np.ndarray, K: np.ndarray, size: int, opening: float):
     pb = pytest.importorskip("pybullet")
     import pybullet_data
+    from gaf_testing import opengl_projection_from_K, opengl_view_from_T_cam_from_world
 
     from gafdata.geometry import pose_to_matrix
-    from gafsim.opengl import opengl_projection_from_K, opengl_view_from_T_cam_from_world
 
     cid = pb.connect(pb.DIRECT)
     try:

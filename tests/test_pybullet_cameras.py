@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pybullet as p
 import pytest
+from gaf_testing import opengl_projection_from_K
 
 from gafdata.geometry import is_rigid, project_points
 from gafsim.cameras import CameraConfig, default_rig, render
-from gafsim.opengl import K_from_opengl_projection, opengl_projection_from_K
+from gafsim.opengl import K_from_opengl_projection
 from gafsim.sim import TaskSim
 
 

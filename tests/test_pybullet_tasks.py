@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from gaf_testing import run_expert
 
 from gafdata.errors import GafDataError
-from gafsim.sim import TaskSim, run_expert
+from gafsim.sim import TaskSim
 from gafsim.tasks import TASKS, Waypoint, make_task, waypoints_to_commands
 
 ALL = list(TASKS)
