@@ -47,14 +47,12 @@ def policy_batch(sample: dict[str, torch.Tensor], cameras: Sequence[str], config
     """The observation at t of a :class:`gafdata.FramePairs` sample as a GAF policy batch (B = 1):
     ``observation.images.<cam> (1, 3, H, W)``, ``observation.calibration (1, n)`` in the policy's
     ``calibration_names`` order, ``observation.state (1, 8)``."""
-    from lerobot_policy_gaf.configuration_gaf import CALIBRATION_KEY, IMAGE_PREFIX, STATE_KEY
-
-    from gafdata.profile import calibration_layout
+    from gafdata.profile import CALIBRATION_KEY, STATE_KEY, calibration_layout, image_key
 
     idx = {c: i for i, c in enumerate(cameras)}
     batch: dict[str, torch.Tensor] = {STATE_KEY: sample["state"][0][None].float()}
     for cam in config.used_cameras():
-        batch[IMAGE_PREFIX + cam] = sample["images"][0, idx[cam]][None].float()
+        batch[image_key(cam)] = sample["images"][0, idx[cam]][None].float()
     calib = torch.zeros(len(config.calibration_names))
     for cam, (k_idx, t_idx) in calibration_layout(config.calibration_names).items():
         calib[k_idx] = sample["K"][0, idx[cam]].reshape(-1).float()

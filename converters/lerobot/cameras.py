@@ -41,7 +41,7 @@ class Camera:
 
 def camera_name(key: str) -> str:
     """A gaf camera name (``[a-z0-9_]+``) for a source image key."""
-    short = key[len(IMAGE_PREFIX) :] if key.startswith(IMAGE_PREFIX) else key
+    short = key.removeprefix(IMAGE_PREFIX)
     name = re.sub(r"[^a-z0-9_]+", "_", short.lower()).strip("_")
     return name or "camera"
 
@@ -81,7 +81,7 @@ def resolve_key(src: str, keys: list[str], what: str) -> str:
     """The source key ``src`` names (in full, or without ``observation.images.``); ``what`` names the
     option in the error."""
     for k in keys:
-        if src in (k, k[len(IMAGE_PREFIX) :] if k.startswith(IMAGE_PREFIX) else k):
+        if src in (k, k.removeprefix(IMAGE_PREFIX)):
             return k
     raise ConversionError(f"{what} {src!r}: the source has no such camera (it has {', '.join(keys)})")
 

@@ -8,8 +8,7 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import FeatureType
 from lerobot.optim import AdamWConfig, DiffuserSchedulerConfig
 
-from gafdata.profile import CALIBRATION_KEY, STATE_KEY
-from gafdata.profile import IMAGE_KEY_PREFIX as IMAGE_PREFIX
+from gafdata.profile import CALIBRATION_KEY, STATE_KEY, image_key
 from gafmodel.config import GRIPPER_TOKENS, GafModelConfig
 from gafmodel.gripper import MESH_KINDS
 from gafmodel.refiner.diffusion import REFINER_PRESETS, X0_SOURCES, RefinerConfig
@@ -297,17 +296,17 @@ class GafConfig(PreTrainedConfig):
         feats = dict(self.input_features or {})
         missing = [k for k in (STATE_KEY, CALIBRATION_KEY) if k not in feats]
         cams = self.used_cameras()
-        missing += [IMAGE_PREFIX + c for c in cams if IMAGE_PREFIX + c not in feats]
+        missing += [image_key(c) for c in cams if image_key(c) not in feats]
         if missing:
             have = sorted(feats)
             raise ValueError(
                 f"GAF policy inputs {missing} are missing (have {have}); record them, or change "
                 "--policy.input_cameras / --policy.world_model_cameras to cameras the dataset has"
             )
-        shapes = {tuple(feats[IMAGE_PREFIX + c].shape) for c in cams}
+        shapes = {tuple(feats[image_key(c)].shape) for c in cams}
         if len(shapes) != 1:
             raise ValueError(f"GAF needs all its cameras at one image size, got {sorted(shapes)}")
-        keep = {STATE_KEY, CALIBRATION_KEY, *(IMAGE_PREFIX + c for c in cams)}
+        keep = {STATE_KEY, CALIBRATION_KEY, *(image_key(c) for c in cams)}
         self.input_features = {k: v for k, v in feats.items() if k in keep}
         if self.output_features and "action" in self.output_features:
             ft = self.output_features["action"]
@@ -317,4 +316,4 @@ class GafConfig(PreTrainedConfig):
     @property
     def image_shape(self) -> tuple[int, int, int]:
         """``(3, H, W)`` of the policy's cameras."""
-        return tuple(self.input_features[IMAGE_PREFIX + self.used_cameras()[0]].shape)  # type: ignore[return-value]
+        return tuple(self.input_features[image_key(self.used_cameras()[0])].shape)  # type: ignore[return-value]
