@@ -9,6 +9,14 @@ Each episode becomes a folder::
 
 ``DIR/demos.json`` lists the episodes. Nothing is rendered while recording: the converter replays the
 log and renders the cameras.
+
+Where a demo ends (``end``): ``"success"`` (the default) stops the expert at the first frame where the
+task's success test holds and then holds that frame's command for ``AFTER_SUCCESS_FRAMES`` frames, as
+the env ends a rollout at success (so a policy never needs what the expert's plan does afterwards).
+``"plan"`` records the whole plan plus ``SETTLE_FRAMES``. Why it matters: a plan that retracts after
+the goal (push_button goes back up from the press) passes through the states of its own approach with
+the opposite motion; with the end-effector state as input, the same state then has two futures, and a
+regressor (the init action) averages them into hovering.
 """
 
 from __future__ import annotations
@@ -19,10 +27,12 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pybullet as p
 
 from gafdata.disk import check_writable
 from gafdata.errors import GafDataError
+from gafdata.profile import DEFAULT_DT_FRAMES
 from gafsim.cameras import DEFAULT_NOVEL, DEFAULT_SIZE, default_rig
 from gafsim.scene import EE_LINK_NAME, FINGER_JOINTS, FINGER_MAX, PHYSICS_HZ
 from gafsim.sim import TaskSim
@@ -34,6 +44,33 @@ LOG_NAME = "state.log"
 INDEX_NAME = "demos.json"
 MAX_LOG_DOF = 12
 SETTLE_FRAMES = 3
+#: Frames the command of the success frame is held after it (``end="success"``): one Δt, so every
+#: frame up to the success starts a pair whose future lies in the successful state.
+AFTER_SUCCESS_FRAMES = DEFAULT_DT_FRAMES
+#: Where a demo may end (see the module docstring).
+ENDS = ("success", "plan")
+
+
+def run_expert(sim: TaskSim, end: str = "success") -> tuple[list[np.ndarray], int | None]:
+    """Step ``sim`` through its expert's commands; returns the commands executed ``(8,)`` per frame and
+    the first frame (0-based) after which the task succeeded (``None`` if it never did)."""
+    if end not in ENDS:
+        raise GafDataError(f"end {end!r}: must be one of {', '.join(ENDS)}")
+    plan = list(sim.expert_commands())
+    done: list[np.ndarray] = []
+    success_at: int | None = None
+    for c in plan:
+        sim.step(c)
+        done.append(c)
+        if success_at is None and sim.success():
+            success_at = len(done) - 1
+            if end == "success":
+                break
+    tail = AFTER_SUCCESS_FRAMES if (end == "success" and success_at is not None) else SETTLE_FRAMES
+    for c in [done[-1]] * tail:
+        sim.step(c)
+        done.append(c)
+    return done, success_at
 
 
 def record_episode(
@@ -44,18 +81,15 @@ def record_episode(
     width: int = DEFAULT_SIZE,
     height: int = DEFAULT_SIZE,
     n_novel: int = DEFAULT_NOVEL,
+    end: str = "success",
 ) -> dict[str, Any]:
-    """Record one expert episode into ``ep_dir``; returns its manifest (also written as scene.json)."""
+    """Record one expert episode into ``ep_dir``, ending where ``end`` says (module docstring); returns
+    its manifest (also written as scene.json)."""
     ep_dir = Path(ep_dir)
     ep_dir.mkdir(parents=True, exist_ok=True)
     with TaskSim(task, seed, fps, urdf_dir=ep_dir / "urdf") as sim:
-        cmds = sim.expert_commands()
-        cmds = [*cmds, *([cmds[-1]] * SETTLE_FRAMES)]
-        log_id = sim.bc.startStateLogging(
-            p.STATE_LOGGING_GENERIC_ROBOT, str(ep_dir / LOG_NAME), maxLogDof=MAX_LOG_DOF
-        )
-        for c in cmds:
-            sim.step(c)
+        log_id = sim.bc.startStateLogging(p.STATE_LOGGING_GENERIC_ROBOT, str(ep_dir / LOG_NAME), maxLogDof=MAX_LOG_DOF)
+        cmds, success_at = run_expert(sim, end)
         sim.bc.stopStateLogging(log_id)
         success = sim.success()
         manifest = {
@@ -68,6 +102,8 @@ def record_episode(
             "fps": int(fps),
             "physics_hz": PHYSICS_HZ,
             "num_frames": len(cmds),
+            "end": end,
+            "success_frame": success_at,
             "log": {"file": LOG_NAME, "type": "generic_robot", "max_log_dof": MAX_LOG_DOF},
             "bodies": [dict(s.to_json(), log_object_id=int(sim.uids[s.name])) for s in sim.specs],
             "robot": {
@@ -85,9 +121,9 @@ def record_episode(
     return manifest
 
 
-def _record_one(job: tuple[str, int, str, int, int, int, int]) -> dict[str, Any]:
-    task, seed, ep_dir, fps, w, h, m = job
-    man = record_episode(task, seed, Path(ep_dir), fps, w, h, m)
+def _record_one(job: tuple[str, int, str, int, int, int, int, str]) -> dict[str, Any]:
+    task, seed, ep_dir, fps, w, h, m, end = job
+    man = record_episode(task, seed, Path(ep_dir), fps, w, h, m, end)
     return {
         "episode": Path(ep_dir).name,
         "task": task,
@@ -109,11 +145,15 @@ def record_demos(
     n_novel: int = DEFAULT_NOVEL,
     overwrite: bool = False,
     progress: bool = True,
+    end: str = "success",
 ) -> list[dict[str, Any]]:
-    """Record ``episodes`` demos with seeds ``seed, seed + 1, ...`` into ``out``; returns the index."""
+    """Record ``episodes`` demos with seeds ``seed, seed + 1, ...`` into ``out``, each ending where
+    ``end`` says (module docstring); returns the index."""
     from gafsim.tasks import make_task
 
     make_task(task)
+    if end not in ENDS:
+        raise GafDataError(f"--end {end}: must be one of {', '.join(ENDS)}")
     out = Path(out)
     check_writable(out, inside=True)  # before any simulation
     if episodes < 1:
@@ -123,9 +163,7 @@ def record_demos(
             raise GafDataError(f"{out}: exists and is not empty; choose another --out or pass --overwrite")
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [
-        (task, seed + i, str(out / f"episode_{i:06d}"), fps, width, height, n_novel) for i in range(episodes)
-    ]
+    jobs = [(task, seed + i, str(out / f"episode_{i:06d}"), fps, width, height, n_novel, end) for i in range(episodes)]
     from tqdm import tqdm
 
     bar = tqdm(total=len(jobs), desc=f"sim {task}", unit="ep", disable=not progress or len(jobs) < 2)

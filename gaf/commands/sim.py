@@ -20,6 +20,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fps", type=positive_int, default=10, help="frame rate of the control loop and the dataset")
     p.add_argument("--size", default="128x128", help="camera image size WIDTHxHEIGHT recorded in the rig")
     p.add_argument("--novel", type=int, default=4, help="number of novel-view cameras in the rig")
+    p.add_argument(
+        "--end",
+        choices=("success", "plan"),
+        default="success",
+        help="where a demo ends: at the task's success, then one Δt holding still (default, as the env ends a "
+        "rollout at success), or after the expert's whole plan",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace --out if it is not empty")
 
 
@@ -72,4 +79,5 @@ def _record(args: argparse.Namespace, w: int, h: int) -> list[dict]:
         height=h,
         n_novel=args.novel,
         overwrite=args.overwrite,
+        end=args.end,
     )
