@@ -51,11 +51,16 @@ AFTER_SUCCESS_FRAMES = DEFAULT_DT_FRAMES
 ENDS = ("success", "plan")
 
 
+def check_end(end: str) -> None:
+    """:class:`GafDataError` unless ``end`` is one of :data:`ENDS`."""
+    if end not in ENDS:
+        raise GafDataError(f"--end {end}: must be one of {', '.join(ENDS)}")
+
+
 def run_expert(sim: TaskSim, end: str = "success") -> tuple[list[np.ndarray], int | None]:
     """Step ``sim`` through its expert's commands; returns the commands executed ``(8,)`` per frame and
     the first frame (0-based) after which the task succeeded (``None`` if it never did)."""
-    if end not in ENDS:
-        raise GafDataError(f"end {end!r}: must be one of {', '.join(ENDS)}")
+    check_end(end)
     plan = list(sim.expert_commands())
     done: list[np.ndarray] = []
     success_at: int | None = None
@@ -152,8 +157,7 @@ def record_demos(
     from gafsim.tasks import make_task
 
     make_task(task)
-    if end not in ENDS:
-        raise GafDataError(f"--end {end}: must be one of {', '.join(ENDS)}")
+    check_end(end)
     out = Path(out)
     check_writable(out, inside=True)  # before any simulation
     if episodes < 1:

@@ -71,7 +71,7 @@ def pybullet_eval_args(policy: str, out: Path) -> list[str]:
     ]
 
 
-# ── helpers only the tests use (the inverses of gafsim.opengl's conversions, the expert without cameras) ──
+# ── helpers only the tests use (the inverses of gafsim.opengl's conversions, the expert's outcome without cameras) ──
 
 
 def opengl_view_from_T_cam_from_world(T_cam_from_world):
@@ -104,14 +104,12 @@ def opengl_projection_from_K(K, width: int, height: int, near: float, far: float
     return P
 
 
-def run_expert(task: str, seed: int, fps: int = 10, settle: int = 3) -> tuple[bool, int]:
-    """Roll the task's scripted expert out without cameras; returns (success, number of frames)."""
+def expert_outcome(task: str, seed: int, fps: int = 10) -> tuple[bool, int]:
+    """Roll the task's scripted expert out without cameras, the whole plan (``gafsim.record.run_expert``
+    with ``end="plan"``); returns (success at the end, number of frames)."""
+    from gafsim.record import run_expert
     from gafsim.sim import TaskSim
 
     with TaskSim(task, seed, fps) as sim:
-        cmds = sim.expert_commands()
-        for c in cmds:
-            sim.step(c)
-        for _ in range(settle):
-            sim.step(cmds[-1])
-        return sim.success(), len(cmds) + settle
+        cmds, _ = run_expert(sim, "plan")
+        return sim.success(), len(cmds)

@@ -18,7 +18,7 @@ import lerobot_env_gaf
 import numpy as np
 import pytest
 import torch
-from gaf_testing import run_expert
+from gaf_testing import expert_outcome
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.optim.optimizers import AdamConfig
 from lerobot.policies.pretrained import PreTrainedPolicy
@@ -300,7 +300,7 @@ def _lerobot_eval(tmp_path: Path, task: str, n: int, seed: int) -> dict:
 @pytest.mark.parametrize("task", ["push_button", "phone_on_base"])
 def test_lerobot_eval_with_the_scripted_expert_matches_the_expert(tmp_path, task):
     n, seed = 2, 1000
-    expert = [run_expert(task, seed + i)[0] for i in range(n)]
+    expert = [expert_outcome(task, seed + i)[0] for i in range(n)]
     info = _lerobot_eval(tmp_path, task, n, seed)
     overall = info["overall"]
     assert overall["n_episodes"] == n

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from gaf_testing import run_expert
+from gaf_testing import expert_outcome
 
 from gafdata.errors import GafDataError
 from gafsim.sim import TaskSim
@@ -35,7 +35,7 @@ def test_nine_tasks_with_instructions():
 @pytest.mark.parametrize("task", ALL)
 def test_expert_succeeds_on_two_seeds_and_idle_robot_fails(task):
     for seed in (0, 1):
-        ok, frames = run_expert(task, seed)
+        ok, frames = expert_outcome(task, seed)
         assert ok, f"{task} seed {seed}: expert failed"
         assert frames <= make_task(task).max_steps
     # Holding still never solves a task: the success test reads the object state.
@@ -66,5 +66,5 @@ def test_waypoints_respect_speed_and_end_on_target():
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ALL)
 def test_expert_succeeds_in_19_of_20_seeds(task):
-    wins = sum(run_expert(task, seed)[0] for seed in range(20))
+    wins = sum(expert_outcome(task, seed)[0] for seed in range(20))
     assert wins >= 19, f"{task}: expert solved {wins}/20"
