@@ -13,6 +13,24 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("SVT_LOG", "1")
 
 
+def _share_cores() -> None:
+    """Under pytest-xdist (``-n N``), give each worker ``cores // N`` torch/OpenMP threads (at least 1).
+
+    Two workers that each start a 2-thread torch on 2 cores slow each other 5-10x; with one thread each
+    they use the machine fully. Set through the environment, so the subprocesses a test starts
+    (``lerobot-train``, ``gafdata``, ``scripts/*.py``) inherit it; a value the caller set is kept.
+    """
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers <= 1:
+        return
+    threads = str(max(1, (os.cpu_count() or 1) // workers))
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, threads)
+
+
+_share_cores()
+
+
 def _cache_bytecode() -> None:
     """Keep compiled bytecode in a cache outside the tree when the environment forbids writing it.
 

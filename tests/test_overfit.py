@@ -7,8 +7,8 @@ Gaussians) and t + dt (future Gaussians).
 
 Asserted: novel-view PSNR above 25 dB now and 22 dB future (issue 6), a curve that starts low (the
 untrained model on the table plane, about 14 dB) and the picture. 500 steps with the defaults take
-about 5 minutes on 2 free cores. Pairs differ: at 400 steps one reached 25.8 dB and another 24.5, at 500
-the latter reached 26.0.
+about 5 minutes on 2 free cores, about 11 on one thread (one worker of ``pytest -n 2``). Pairs differ:
+at 400 steps one reached 25.8 dB and another 24.5, at 500 the latter reached 26.0.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ OVERFIT_STEPS = 500
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(900)
+@pytest.mark.timeout(1800)  # a guard against a hang; one thread under pytest -n 2 takes longer
 def test_tiny_model_overfits_one_pybullet_pair(tmp_path) -> None:
     gafdata = [sys.executable, "-m", "gaf.cli"]
     demos, dataset = tmp_path / "demos", tmp_path / "ds"
