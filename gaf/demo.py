@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gaf.pipeline import PipelineRunner
+from gaf.rollouts import read_eval_successes
+from gaf.stats import format_rate
 from gafdata.errors import GafDataError
 
 #: What to try when a step fails (added to its error; the log's path is always named).
@@ -154,10 +156,10 @@ class Demo:
             clip_log=False,
         )  # fmt: skip
         self.state.made["eval"] = info
-        agg = json.loads(info.read_text()).get("overall", {})
-        pc = agg.get("pc_success")
-        self.state.figures["pc_success"] = pc
-        return f"success {pc}% over {self.cfg.eval_episodes} unseen seeds"
+        result = read_eval_successes(info.parent, seeds)
+        self.state.figures["pc_success"] = result["pc_success"]
+        self.state.figures["successes"] = result["successes"]
+        return f"success {format_rate(result)} on unseen seeds {seeds.start}-{seeds.stop - 1}"
 
     # ── driver ──────────────────────────────────────────────────────────
     def steps(self) -> list[tuple[str, Callable[[], str], str | None]]:

@@ -28,6 +28,11 @@ def test_demo_end_to_end(tmp_path):
     assert (out / "sheet.png").is_file() and any((out / "renders").glob("*.png"))
     info = json.loads((out / "eval" / "eval_info.json").read_text())
     assert 0.0 <= info["overall"]["pc_success"] <= 100.0
+    # One line with k/n and its Wilson interval, and the seeds it was measured on.
+    k = sum(summary["figures"]["successes"])
+    assert summary["figures"]["successes"] in ([True], [False])
+    assert f"[8/8] evaluate: success {k}/1 ({100 * k} %, 95 % CI " in r.stdout, r.stdout[-600:]
+    assert "on unseen seeds 10000-10000" in r.stdout
     assert summary["figures"]["dataset"]["episodes"] == 2
 
 
