@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from gaf.rollouts import EVAL_SEED0
+from gaf.rollouts import EVAL_SEED0, lerobot_eval_command
 
 
 def target_response(commands: np.ndarray, placements: np.ndarray) -> dict[str, dict[str, float]]:
@@ -51,8 +51,9 @@ def last_commands(log: Path, episodes: int, steps: int) -> np.ndarray:
     return np.array([rows[(i + 1) * steps - 1]["a"][:2] for i in range(episodes)], dtype=np.float64)
 
 
-def run_probe(args: argparse.Namespace) -> Path:
-    """``lerobot-eval`` with every raw action logged to ``args.out / 'actions.jsonl'``."""
+def run_probe(args: argparse.Namespace, seeds: range) -> Path:
+    """``lerobot-eval`` on ``seeds`` (:func:`gaf.rollouts.lerobot_eval_command`, run in this process) with
+    every raw action logged to ``args.out / 'actions.jsonl'``."""
     import lerobot_env_gaf.env as env_module
     from lerobot.scripts.lerobot_eval import main as lerobot_eval
 
@@ -67,13 +68,11 @@ def run_probe(args: argparse.Namespace) -> Path:
         return out, clipped
 
     env_module.GafPybulletEnv.clip_action = logged
-    sys.argv = [
-        "lerobot-eval", f"--policy.path={args.policy}", "--policy.device=cpu", "--env.type=gaf_pybullet",
-        f"--env.task={args.task}", f"--env.observation_width={args.image_size}",
-        f"--env.observation_height={args.image_size}", f"--env.n_novel={args.n_novel}",
-        f"--env.episode_length={args.steps}", f"--eval.n_episodes={args.seeds}", "--eval.batch_size=1",
-        f"--output_dir={args.out / 'eval'}", f"--seed={args.seed0}",
-    ]  # fmt: skip
+    cmd = lerobot_eval_command(
+        args.policy, args.task, seeds, args.out / "eval", args.image_size, args.n_novel,
+        episode_length=args.steps, clip_log=False,
+    )  # fmt: skip
+    sys.argv = ["lerobot-eval", *cmd[1:]]
     try:
         lerobot_eval()
     finally:
@@ -99,10 +98,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     from gafsim.tasks import make_task
 
     args.out.mkdir(parents=True, exist_ok=True)
-    log = run_probe(args)
+    seeds = range(args.seed0, args.seed0 + args.seeds)
+    log = run_probe(args, seeds)
     commands = last_commands(log, args.seeds, args.steps)
     task = make_task(args.task)
-    seeds = range(args.seed0, args.seed0 + args.seeds)
     samples = [task.sample(np.random.default_rng(s)) for s in seeds]
     if not all("x" in p and "y" in p for p in samples):
         raise SystemExit(f"--task {args.task}: its placement has no x, y (parameters {sorted(samples[0])})")
