@@ -85,7 +85,9 @@ def token_loss(model: GaussianActionField, data: dict[str, torch.Tensor], idx: t
 
 def into_policy(model: GaussianActionField, src: Path, dst: Path) -> Path:
     """Save the GAF policy checkpoint ``src`` with ``model`` as its world model to ``dst``
-    (its processors are copied); the GAF architectures must match."""
+    (its processors are copied); the GAF architectures must match, except for the kind of gripper token,
+    which ``dst`` takes from ``model`` (e.g. the images-only token fitted for a policy trained with the
+    state-fed one: the refiner does not read the token)."""
     import shutil
 
     from lerobot_policy_gaf import GafPolicy
@@ -93,6 +95,9 @@ def into_policy(model: GaussianActionField, src: Path, dst: Path) -> Path:
     policy = GafPolicy.from_pretrained(src)
     if policy.gaf is None:
         raise SystemExit(f"--into-policy {src}: the policy has no world model (use_world_model=false)")
+    if policy.config.gripper_token != model.config.gripper_token:
+        policy.config.gripper_token = model.config.gripper_token
+        policy.gaf = GaussianActionField(policy.config.world_model_config()).requires_grad_(False)
     try:
         policy.gaf.load_state_dict(model.state_dict(), strict=True)
     except RuntimeError as e:

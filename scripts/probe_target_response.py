@@ -5,8 +5,9 @@
 
 Runs ``lerobot-eval`` of ``--policy`` in this process on ``--seeds`` consecutive seeds from ``--seed0``
 (episodes cut at ``--steps``), with the env's ``clip_action`` wrapped to log every raw action (TCP
-position in m, world frame; ``PROBE/actions.jsonl``, one line per step). Then, per episode, it compares
-the commanded x, y at the last step with the fixture's sampled placement x, y (the task's ``sample`` on
+position in m, world frame; ``PROBE/actions.jsonl``, one line per step, and a ``reset`` line where each
+episode starts). Then, per episode, it compares the commanded x, y at its last step (an episode that
+succeeds ends before ``--steps``) with the fixture's sampled placement x, y (the task's ``sample`` on
 the episode's seed): across seeds, their standard deviations and the least-squares slope of command on
 placement (1: the command follows the object; 0: the same command whatever the seed). Prints one line per
 axis and writes ``PROBE/response.json``.
@@ -44,11 +45,24 @@ def target_response(commands: np.ndarray, placements: np.ndarray) -> dict[str, d
 
 
 def last_commands(log: Path, episodes: int, steps: int) -> np.ndarray:
-    """Commanded x, y ``(episodes, 2)`` at the last step of each episode of an ``actions.jsonl``."""
-    rows = [json.loads(line) for line in log.read_text().splitlines()]
-    if len(rows) != episodes * steps:
-        raise ValueError(f"{log}: {len(rows)} logged steps, expected {episodes} episodes of {steps}")
-    return np.array([rows[(i + 1) * steps - 1]["a"][:2] for i in range(episodes)], dtype=np.float64)
+    """Commanded x, y ``(episodes, 2)`` at the last step of each episode of an ``actions.jsonl``.
+
+    Episodes start at ``reset`` lines; an episode may end before ``steps`` (a success), never after.
+    A reset with no step after it (the env's reset after the last episode) is not an episode."""
+    groups: list[list[list[float]]] = []
+    for line in log.read_text().splitlines():
+        row = json.loads(line)
+        if "reset" in row:
+            groups.append([])
+        elif not groups:
+            raise ValueError(f"{log}: an action before the first reset line")
+        else:
+            groups[-1].append(row["a"])
+    groups = [g for g in groups if g]
+    if len(groups) != episodes or any(len(g) > steps for g in groups):
+        raise ValueError(f"{log}: {len(groups)} logged episodes of {sorted({len(g) for g in groups})} steps, "
+                         f"expected {episodes} episodes of at most {steps}")  # fmt: skip
+    return np.array([g[-1][:2] for g in groups], dtype=np.float64)
 
 
 def run_probe(args: argparse.Namespace, seeds: range) -> Path:
@@ -59,7 +73,12 @@ def run_probe(args: argparse.Namespace, seeds: range) -> Path:
 
     log = args.out / "actions.jsonl"
     log.unlink(missing_ok=True)
-    clip = env_module.GafPybulletEnv.clip_action
+    clip, reset = env_module.GafPybulletEnv.clip_action, env_module.GafPybulletEnv.reset
+
+    def logged_reset(self, *a, **kw):  # one line where each episode starts
+        with log.open("a") as f:
+            f.write(json.dumps({"reset": kw.get("seed")}) + "\n")
+        return reset(self, *a, **kw)
 
     def logged(self, action):  # the env's own clipping, then one log line of the raw action
         out, clipped = clip(self, action)
@@ -67,7 +86,7 @@ def run_probe(args: argparse.Namespace, seeds: range) -> Path:
             f.write(json.dumps({"a": np.asarray(action, np.float64).reshape(-1).tolist(), "clipped": clipped}) + "\n")
         return out, clipped
 
-    env_module.GafPybulletEnv.clip_action = logged
+    env_module.GafPybulletEnv.clip_action, env_module.GafPybulletEnv.reset = logged, logged_reset
     cmd = lerobot_eval_command(
         args.policy, args.task, seeds, args.out / "eval", args.image_size, args.n_novel,
         episode_length=args.steps, clip_log=False,
@@ -76,7 +95,7 @@ def run_probe(args: argparse.Namespace, seeds: range) -> Path:
     try:
         lerobot_eval()
     finally:
-        env_module.GafPybulletEnv.clip_action = clip
+        env_module.GafPybulletEnv.clip_action, env_module.GafPybulletEnv.reset = clip, reset
     return log
 
 
@@ -100,7 +119,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args.out.mkdir(parents=True, exist_ok=True)
     seeds = range(args.seed0, args.seed0 + args.seeds)
     log = run_probe(args, seeds)
-    commands = last_commands(log, args.seeds, args.steps)
+    try:
+        commands = last_commands(log, args.seeds, args.steps)
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
     task = make_task(args.task)
     samples = [task.sample(np.random.default_rng(s)) for s in seeds]
     if not all("x" in p and "y" in p for p in samples):

@@ -3,12 +3,16 @@ episode of a motion that is a function of the end-effector state."""
 
 from __future__ import annotations
 
+import dataclasses
 import runpy
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 import torch
+from lerobot_policy_gaf import GafPolicy
+from test_policy_gaf import _config
 from test_world_model import small_config
 
 from gafmodel.world_model import GaussianActionField
@@ -88,3 +92,32 @@ def test_the_images_only_ablation_fits_a_fresh_head_without_state(tmp_path: Path
     assert not any(k.startswith("gripper_head.state_embed") for k in fitted["state_dict"])
     backbone = [k for k in fitted["state_dict"] if k.startswith("backbone.")]
     assert backbone and all(torch.equal(fitted["state_dict"][k], model.state_dict()[k]) for k in backbone)
+
+
+def test_into_policy_takes_the_fitted_model_and_its_token_kind(tmp_path) -> None:
+    """An images-only token fitted for a refiner trained beside the state-fed one: the saved policy
+    carries the new world model, says ``gripper_token=images`` and keeps its refiner's weights."""
+    torch.manual_seed(0)
+    wm = GafPolicy(_config(stage="world_model", gripper_token="images+state"))
+    wm.save_pretrained(tmp_path / "wm")
+    refiner = GafPolicy(_config(stage="refiner", world_model_path=str(tmp_path / "wm")))
+    refiner.save_pretrained(tmp_path / "rf")
+    fitted = GaussianActionField(dataclasses.replace(wm.gaf.config, gripper_token="images"))
+    with torch.no_grad():
+        fitted.gripper_head.mlp[-1].bias.fill_(0.25)
+    fit_gripper_token.into_policy(fitted, tmp_path / "rf", tmp_path / "out")
+    out = GafPolicy.from_pretrained(tmp_path / "out")
+    assert out.config.gripper_token == "images" and out.gaf.gripper_head.state_embed is None
+    assert torch.equal(out.gaf.gripper_head.mlp[-1].bias, fitted.gripper_head.mlp[-1].bias)
+    for a, b in zip(out.refiner.parameters(), refiner.refiner.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_into_policy_refuses_a_different_network_in_one_line(tmp_path) -> None:
+    torch.manual_seed(0)
+    wm = GafPolicy(_config(stage="world_model"))
+    wm.save_pretrained(tmp_path / "wm")
+    other = GaussianActionField(dataclasses.replace(wm.gaf.config, dec_depth=wm.gaf.config.dec_depth + 1))
+    with pytest.raises(SystemExit, match="does not match the checkpoint's"):
+        fit_gripper_token.into_policy(other, tmp_path / "wm", tmp_path / "out")
+    assert not (tmp_path / "out").exists()

@@ -34,12 +34,18 @@ def test_shapes_are_checked() -> None:
 
 def test_last_commands_reads_the_last_step_of_each_episode(tmp_path) -> None:
     log = tmp_path / "actions.jsonl"
-    lines = [{"a": [ep + 0.1 * step, -ep, 0.2, 0, 0, 0, 1, 0]} for ep in range(3) for step in range(4)]
+    lengths = (4, 2, 4)  # the second episode succeeded after 2 steps
+    lines = []
+    for ep, n in enumerate(lengths):
+        lines += [{"reset": ep}] + [{"a": [ep + 0.1 * step, -ep, 0.2, 0, 0, 0, 1, 0]} for step in range(n)]
+    lines.append({"reset": None})  # the env's reset after the last episode: no episode
     log.write_text("".join(json.dumps(r) + "\n" for r in lines))
     got = probe["last_commands"](log, 3, 4)
-    np.testing.assert_allclose(got, [[0.3, 0.0], [1.3, -1.0], [2.3, -2.0]])
-    with pytest.raises(ValueError, match="12 logged steps, expected 3 episodes of 5"):
-        probe["last_commands"](log, 3, 5)
+    np.testing.assert_allclose(got, [[0.3, 0.0], [1.1, -1.0], [2.3, -2.0]])
+    with pytest.raises(ValueError, match=r"3 logged episodes of \[2, 4\] steps, expected 3 episodes of at most 3"):
+        probe["last_commands"](log, 3, 3)
+    with pytest.raises(ValueError, match="expected 4 episodes"):
+        probe["last_commands"](log, 4, 4)
 
 
 def test_a_folder_without_a_policy_is_refused_in_one_line(tmp_path) -> None:
