@@ -96,8 +96,7 @@ def into_policy(model: GaussianActionField, src: Path, dst: Path) -> Path:
     if policy.gaf is None:
         raise SystemExit(f"--into-policy {src}: the policy has no world model (use_world_model=false)")
     if policy.config.gripper_token != model.config.gripper_token:
-        policy.config.gripper_token = model.config.gripper_token
-        policy.gaf = GaussianActionField(policy.config.world_model_config()).requires_grad_(False)
+        policy.adopt_gripper_token(model.config.gripper_token)
     try:
         policy.gaf.load_state_dict(model.state_dict(), strict=True)
     except RuntimeError as e:

@@ -171,6 +171,12 @@ class GafPolicy(PreTrainedPolicy):
         finally:
             cls._loading_pretrained.active = False
 
+    def adopt_gripper_token(self, token: str) -> None:
+        """Set ``gripper_token`` to ``token`` and rebuild GAF (untrained) with that kind of token head, for
+        the weights of a world model whose token differs from this config's to be loaded next."""
+        self.config.gripper_token = token
+        self.gaf = GaussianActionField(self.config.world_model_config())
+
     def _load_world_model(self) -> None:
         path = self.config.world_model_path
         if not path:
@@ -193,8 +199,7 @@ class GafPolicy(PreTrainedPolicy):
         token = cfg.get("gripper_token", "off")
         if token != self.config.gripper_token:  # the refiner's GAF is the world model's: adopt its token
             log.info("GAF world model %s has gripper_token=%s: using it", ckpt, token)
-            self.config.gripper_token = token
-            self.gaf = GaussianActionField(self.config.world_model_config())
+            self.adopt_gripper_token(token)
         state = load_file(str(ckpt / "model.safetensors"))
         sub = {k[len("gaf.") :]: v for k, v in state.items() if k.startswith("gaf.")}
         if not sub:
