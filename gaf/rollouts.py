@@ -23,6 +23,8 @@ BIN = Path(sys.executable).parent
 TRAIN_SEED0 = 0
 TEST_SEED0 = 100_000
 EVAL_SEED0 = 200_000
+#: The reference controllers of :func:`reference_rollouts`.
+REFERENCE_KINDS = ("hold_still", "random")
 
 
 def reference_rollouts(
@@ -40,7 +42,7 @@ def reference_rollouts(
     import numpy as np
     from lerobot_env_gaf import make_env
 
-    if kind not in ("hold_still", "random"):
+    if kind not in REFERENCE_KINDS:
         raise ValueError(f"reference {kind!r}: choose hold_still or random")
     env = make_env(task, episode_length, cameras="wrist", observation_width=image_size,
                    observation_height=image_size, n_novel=0)  # fmt: skip

@@ -83,6 +83,13 @@ class GafModelConfig:
             current end-effector pose in camera 1's frame and the opening as extra inputs; then
             :meth:`~gafmodel.world_model.GaussianActionField.forward` needs ``T_cam0_from_ee`` and
             ``opening``).
+        token_cameras: cameras whose images the gripper token reads besides the input views, e.g.
+            ``("wrist",)``; they are not views of the Gaussians. Each is encoded by a small trainable conv
+            net on the token's patch grid (:class:`gafmodel.gripper_motion.CameraTokenEncoder`) and
+            given its own view embedding among the token's keys. Then
+            :meth:`~gafmodel.world_model.GaussianActionField.forward` needs ``token_images``. The paper
+            feeds its policy the wrist camera too; there the world model's own views, the two static
+            cameras, did not tell the token where the target is (``docs/benchmarks.md``).
     """
 
     # Plain config fields: same-shape rows as the other config dataclasses, not copied logic.
@@ -114,6 +121,7 @@ class GafModelConfig:
     motion_init_std: float = 1e-4
     image_skip_heads: tuple[str, ...] = ("params",)
     gripper_token: str = "off"
+    token_cameras: tuple[str, ...] = ()
     name: str = field(default="custom", compare=False)
 
     def __post_init__(self) -> None:
@@ -150,6 +158,11 @@ class GafModelConfig:
             raise ValueError(f"image_skip_heads: unknown heads {unknown}; use centres, motion, params")
         if self.gripper_token not in GRIPPER_TOKENS:
             raise ValueError(f"gripper_token must be 'off', 'images' or 'images+state', got {self.gripper_token!r}")
+        self.token_cameras = tuple(self.token_cameras)
+        if self.token_cameras and self.gripper_token == "off":
+            raise ValueError(f"token_cameras {list(self.token_cameras)} need a gripper token (gripper_token='off')")
+        if len(set(self.token_cameras)) != len(self.token_cameras):
+            raise ValueError(f"token_cameras has a camera twice: {list(self.token_cameras)}")
 
     @property
     def hooks(self) -> tuple[int, int, int, int]:

@@ -62,7 +62,10 @@ def evaluate_pairs(
     per_cam: dict[str, list[torch.Tensor]] = {}
     first = None
     for s in samples:
-        batch = split_pair(as_float(s), camera_names, input_cameras or DEFAULT_INPUT_CAMERAS)
+        batch = split_pair(
+            as_float(s), camera_names, input_cameras or DEFAULT_INPUT_CAMERAS,
+            token_cameras=model.config.token_cameras,
+        )
         g = model.predict(batch)
         rendered, _ = render_targets(g, batch, background=WHITE)
         rendered = rendered.clamp(0, 1)
@@ -204,7 +207,7 @@ def save_model_renders(
     mean, rows, _ = evaluate_pairs(model, samples, pairs.cameras, None, input_cameras=input_cameras)
     paths = []
     for s, row in zip(samples, rows, strict=True):
-        batch = split_pair(as_float(s), pairs.cameras, input_cameras)
+        batch = split_pair(as_float(s), pairs.cameras, input_cameras, token_cameras=model.config.token_cameras)
         rendered, _ = render_targets(model.predict(batch), batch, background=WHITE)
         name = f"episode{row['episode']:03d}_frame{row['frame']:04d}.png"
         paths.append(save_picture(Path(out_dir) / name, batch, rendered.clamp(0, 1)))

@@ -16,6 +16,11 @@ flow term still predicted almost no motion: the motion of about 2 % of the pixel
   changes in a few pairs per episode (push_button closes its gripper in 1 pair of 26), and a regression
   on the change learnt "no change" there (-0.016 where the demos close by -1, so the init action never
   closed the gripper); the future opening itself is nearly constant and learnt at once.
+- :class:`CameraTokenEncoder`: with ``GafModelConfig.token_cameras`` (e.g. the wrist camera), a small
+  trainable conv net turns each of those images into keys on the same patch grid, with their own view
+  embedding. First tried as the frozen ViT encoder's tokens of that view: the fitted head's frame-0
+  prediction was then the same on every push_button demo (std below 0.1 mm against 78 mm true), as it
+  was with the static views alone (``docs/benchmarks.md``).
 - :func:`rigid_motion`: those outputs as ``T_motion (B, 4, 4)``, the motion of any point rigidly
   attached to the hand, ``x -> R (x - p) + p + d``, ``p`` the end-effector origin in cam0.
 - :func:`blend_gripper_motion`: each Gaussian's motion becomes ``(1 - w) delta_mu + w (M mu - mu)``,
@@ -64,9 +69,30 @@ def patch_embedding_2d(hp: int, wp: int, dim: int, device: torch.device, dtype: 
     return F.pad(emb, (0, dim - emb.shape[-1]))
 
 
+class CameraTokenEncoder(nn.Module):
+    """``forward(images (B, Vt, 3, H, W) in [0, 1], grid (hp, wp)) -> (B, Vt, hp * wp, dim)``: each image
+    area-resampled to ``(8 hp, 8 wp)`` and three stride-2 convs (GELU) down to the patch grid."""
+
+    def __init__(self, dim: int, width: int = 32) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Conv2d(3, width, 5, stride=2, padding=2), nn.GELU(),
+            nn.Conv2d(width, 2 * width, 3, stride=2, padding=1), nn.GELU(),
+            nn.Conv2d(2 * width, 2 * width, 3, stride=2, padding=1), nn.GELU(),
+            nn.Conv2d(2 * width, dim, 1),
+        )  # fmt: skip
+
+    def forward(self, images: Tensor, grid: tuple[int, int]) -> Tensor:
+        B, Vt, _, H, W = images.shape
+        x = images.reshape(B * Vt, 3, H, W).to(self.net[0].weight.dtype) * 2.0 - 1.0
+        x = self.net(F.interpolate(x, size=(8 * grid[0], 8 * grid[1]), mode="area"))
+        return x.flatten(2).transpose(1, 2).reshape(B, Vt, grid[0] * grid[1], -1)
+
+
 class GripperMotionHead(nn.Module):
-    """``forward(tokens (B, V, P, D), grid (hp, wp), T_cam0_from_ee (B, 4, 4) | None, opening (B,) | None)
-    -> (translation (B, 3) m, rotvec (B, 3) rad, opening_next (B,) in [0, 1])``, all in cam0."""
+    """``forward(tokens (B, V, P, D), grid (hp, wp), T_cam0_from_ee (B, 4, 4) | None, opening (B,) | None,
+    token_images (B, Vt, 3, H, W) | None) -> (translation (B, 3) m, rotvec (B, 3) rad, opening_next (B,)
+    in [0, 1])``, all in cam0; ``token_images`` are the ``config.token_cameras``' images, in [0, 1]."""
 
     def __init__(self, config: GafModelConfig, max_views: int = 8) -> None:
         super().__init__()
@@ -79,6 +105,8 @@ class GripperMotionHead(nn.Module):
         self.state_embed = (
             nn.Sequential(nn.Linear(STATE_DIM, D), nn.GELU(), nn.Linear(D, D)) if self.use_state else None
         )
+        self.n_token_cameras = len(config.token_cameras)
+        self.camera_encoder = CameraTokenEncoder(D) if self.n_token_cameras else None
         self.norm = nn.LayerNorm(D)
         self.attn = nn.MultiheadAttention(D, config.dec_heads, batch_first=True)
         hidden = 2 * D
@@ -94,8 +122,17 @@ class GripperMotionHead(nn.Module):
         grid: tuple[int, int],
         T_cam0_from_ee: Tensor | None = None,
         opening: Tensor | None = None,
+        token_images: Tensor | None = None,
     ) -> tuple[Tensor, Tensor, Tensor]:
         B, V, P, D = tokens.shape
+        if self.camera_encoder is not None:
+            Vt = self.n_token_cameras
+            if token_images is None or token_images.dim() != 5 or tuple(token_images.shape[:3]) != (B, Vt, 3):
+                got = None if token_images is None else tuple(token_images.shape)
+                raise ValueError(f"this gripper token reads {Vt} token camera(s): pass token_images "
+                                 f"(B, {Vt}, 3, H, W), got {got}")  # fmt: skip
+            tokens = torch.cat([tokens, self.camera_encoder(token_images, grid).to(tokens.dtype)], dim=1)
+            V = V + Vt
         n_max = self.view_embed.shape[0]
         if n_max < V:
             raise ValueError(f"the gripper token supports at most {n_max} views, got {V}")

@@ -395,7 +395,10 @@ def train_on_pairs(
     for step in range(1, steps + 1):
         idx = torch.randint(0, len(samples), (batch_size,), generator=gen).tolist()
         targets = list(camera_names) if supervise_inputs else None
-        batch = split_pair(collate([samples[i] for i in idx]), camera_names, target_cameras=targets)
+        batch = split_pair(
+            collate([samples[i] for i in idx]), camera_names, target_cameras=targets,
+            token_cameras=model.config.token_cameras,
+        )
         scale = 2 if step <= coarse_fraction * steps else 1
         out = world_model_step(model, loss_fn, opt, batch, views_per_step, gen, render_scale=scale)
         sched.step()

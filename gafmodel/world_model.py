@@ -237,14 +237,15 @@ class GaussianActionField(nn.Module):
     def predict(self, batch: PairBatch) -> Gaussians:
         """The Gaussians of a :class:`PairBatch`'s inputs, with the end-effector inputs (and, with
         ``images+state``, the gripper's mesh mask) from its state at t and its calibration."""
+        tok = {"token_images": batch.token_inputs}
         if self.gripper_head is None or batch.state is None:
-            return self(batch.inputs, batch.K_inputs)
+            return self(batch.inputs, batch.K_inputs, **tok)
         T_cam0_from_ee, opening = ee_in_cam0(batch.T_cam_from_world_inputs[:, 0], batch.state[:, 0])
         if not self.needs_state:  # images only: the head reads no state; the pose pivots its motion
-            return self(batch.inputs, batch.K_inputs, T_cam0_from_ee, opening)
+            return self(batch.inputs, batch.K_inputs, T_cam0_from_ee, opening, **tok)
         H, W = batch.inputs.shape[-2:]
         mask = gripper_input_mask(batch.K_inputs, batch.T_cam_from_world_inputs, batch.state[:, 0], H, W)
-        return self(batch.inputs, batch.K_inputs, T_cam0_from_ee, opening, mask)
+        return self(batch.inputs, batch.K_inputs, T_cam0_from_ee, opening, mask, **tok)
 
     def forward(
         self,
@@ -253,9 +254,12 @@ class GaussianActionField(nn.Module):
         T_cam0_from_ee: Tensor | None = None,
         opening: Tensor | None = None,
         gripper_mask: Tensor | None = None,
+        token_images: Tensor | None = None,
     ) -> Gaussians:
         """``gripper_mask (B, V, H, W)`` bool, with a gripper token only: the gripper's pixels (the mesh at
-        the current pose, :func:`gripper_input_mask`) replace the learned gripper weight."""
+        the current pose, :func:`gripper_input_mask`) replace the learned gripper weight.
+        ``token_images (B, Vt, 3, H, W)`` in [0, 1]: the images of ``config.token_cameras``, read by the
+        gripper token only (:class:`gafmodel.gripper_motion.CameraTokenEncoder`)."""
         if images.dim() != 5 or images.shape[2] != 3:
             raise ValueError(f"images must be (B, V, 3, H, W), got {tuple(images.shape)}")
         B, V, _, H, W = images.shape
@@ -274,7 +278,9 @@ class GaussianActionField(nn.Module):
         if self.gripper_head is not None and out.gripper_weight is not None:
             p = self.config.patch_size
             grid = (H // p, W // p)
-            translation, rotvec, opening_next = self.gripper_head(hooks[-1], grid, T_cam0_from_ee, opening)
+            translation, rotvec, opening_next = self.gripper_head(
+                hooks[-1], grid, T_cam0_from_ee, opening, token_images
+            )
             if opening is not None:
                 opening_change = opening_next - opening.to(opening_next.dtype)
             origin = None if T_cam0_from_ee is None else T_cam0_from_ee[:, :3, 3]
@@ -355,7 +361,9 @@ class PairBatch:
     ``T_cam_from_world_inputs (B, V, 4, 4)`` (at t), ``masks_inputs (B, V, H, W)`` or None (gripper);
     ``targets (B, 2, M, 3, H, W)`` at t and t + dt, ``K_targets (B, 2, M, 3, 3)``,
     ``T_cam_from_world_targets (B, 2, M, 4, 4)``; ``input_names``, ``target_names``; ``state (B, 2, 8)``
-    (end-effector position m, quaternion x, y, z, w, opening, at t and t + dt) or None.
+    (end-effector position m, quaternion x, y, z, w, opening, at t and t + dt) or None;
+    ``token_inputs (B, Vt, 3, H, W)``, ``K_token_inputs (B, Vt, 3, 3)`` at t: the images of the gripper
+    token's extra cameras (``GafModelConfig.token_cameras``), or None.
     """
 
     inputs: Tensor
@@ -368,6 +376,8 @@ class PairBatch:
     input_names: list[str]
     target_names: list[str]
     state: Tensor | None = None
+    token_inputs: Tensor | None = None
+    K_token_inputs: Tensor | None = None
 
     def to(self, device: torch.device | str) -> PairBatch:
         return dataclasses.replace(
@@ -410,11 +420,13 @@ def split_pair(
     camera_names: Sequence[str],
     input_cameras: Sequence[str] = DEFAULT_INPUT_CAMERAS,
     target_cameras: Sequence[str] | None = None,
+    token_cameras: Sequence[str] = (),
 ) -> PairBatch:
     """Split a :class:`gafdata.FramePairs` sample (or a collated batch of them) into a :class:`PairBatch`.
 
     ``camera_names`` is the order of the sample's camera axis C. Inputs are ``input_cameras`` at t;
-    targets default to every other camera (e.g. ``novel_*`` and ``wrist``), at t and at t + dt.
+    targets default to every other camera (e.g. ``novel_*`` and ``wrist``), at t and at t + dt;
+    ``token_cameras`` (at t) feed the gripper token only and may also be targets.
     """
     images = sample["images"]
     batched = images.dim() == 6
@@ -428,13 +440,14 @@ def split_pair(
         raise ValueError(f"input cameras {missing} are not in the sample's cameras {names}")
     if target_cameras is None:
         target_cameras = [c for c in names if c not in input_cameras]
-    missing = [c for c in target_cameras if c not in names]
+    missing = [c for c in [*target_cameras, *token_cameras] if c not in names]
     if missing:
-        raise ValueError(f"target cameras {missing} are not in the sample's cameras {names}")
+        raise ValueError(f"target or token cameras {missing} are not in the sample's cameras {names}")
     if not target_cameras:
         raise ValueError(f"no target cameras left besides the inputs {list(input_cameras)}")
     ii = [names.index(c) for c in input_cameras]
     ti = [names.index(c) for c in target_cameras]
+    ki = [names.index(c) for c in token_cameras]
     images, K, T = b(images).float(), b(sample["K"]).float(), b(sample["T_cam_from_world"]).float()
     masks = sample.get("masks")
     state = sample.get("state")
@@ -449,6 +462,8 @@ def split_pair(
         input_names=list(input_cameras),
         target_names=list(target_cameras),
         state=None if state is None else b(state).float(),
+        token_inputs=images[:, 0, ki] if ki else None,
+        K_token_inputs=K[:, 0, ki] if ki else None,
     )
 
 

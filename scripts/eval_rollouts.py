@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from gaf.rollouts import EVAL_SEED0, lerobot_eval_command, read_eval_successes, reference_rollouts
+from gaf.rollouts import EVAL_SEED0, REFERENCE_KINDS, lerobot_eval_command, read_eval_successes, reference_rollouts
 from gaf.stats import format_p, format_rate, paired_comparison
 
 
@@ -69,13 +69,18 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = ap.parse_args(argv)
     if args.seeds < 1:
         raise SystemExit("--seeds must be >= 1")
+    references = [k.strip() for k in args.references.split(",") if k.strip()]
+    unknown = [k for k in references if k not in REFERENCE_KINDS]
+    if unknown:  # checked before any arm runs, not after
+        raise SystemExit(f"--references {args.references!r}: unknown {unknown}; choose from "
+                         f"{', '.join(REFERENCE_KINDS)} (comma-separated), or '' for none")  # fmt: skip
     args.out.mkdir(parents=True, exist_ok=True)
     seeds = range(args.seed0, args.seed0 + args.seeds)
     results: dict[str, Any] = {}
     for name, ckpt in args.arm:
         results[name] = run_arm(name, ckpt, args, seeds)
         print(f"{name}: {format_rate(results[name])}", flush=True)
-    for kind in filter(None, args.references.split(",")):
+    for kind in references:
         cache = args.out / f"{kind}.json"
         if cache.is_file():
             results[kind] = json.loads(cache.read_text())

@@ -40,21 +40,30 @@ from gafmodel.world_model import GaussianActionField, split_pair
 def token_inputs(
     model: GaussianActionField, pairs: Any, indices: list[int], names: list[str]
 ) -> dict[str, torch.Tensor]:
-    """Cached inputs and targets of the token for ``indices``: last decoder tokens ``(P, V, T, D)``,
-    ``T_cam0_from_ee (P, 4, 4)``, opening ``(P,)``, true motion in cam0 ``(P, 4, 4)``, opening change."""
-    out: dict[str, list[torch.Tensor]] = {k: [] for k in ("tokens", "T_c0_ee", "opening", "T_motion", "change")}
+    """Cached inputs and targets of the token for ``indices``: the last decoder tokens ``(P, V, T, D)``,
+    the images of the ``token_cameras`` ``(P, Vt, 3, H, W)`` (``(P, 0)`` without),
+    ``T_cam0_from_ee (P, 4, 4)``, opening ``(P,)``, true motion in cam0 ``(P, 4, 4)``, opening change, and
+    ``first (P,)``: whether the pair starts at frame 0, where the state is the same in every episode and
+    only the images say where to go."""
+    keys = ("tokens", "token_images", "T_c0_ee", "opening", "T_motion", "change", "first")
+    out: dict[str, list[torch.Tensor]] = {k: [] for k in keys}
     model.eval()
     with torch.no_grad():
         for i in indices:
-            b = split_pair(as_float(pairs[i]), names, target_cameras=names)  # only the inputs are used
+            # only the inputs are used
+            sample = pairs[i]
+            b = split_pair(as_float(sample), names, target_cameras=names, token_cameras=model.config.token_cameras)
             assert b.state is not None
-            hooks = model.backbone(b.inputs, b.K_inputs)
+            tokens = model.backbone(b.inputs, b.K_inputs)[-1]
+            token_images = b.token_inputs if b.token_inputs is not None else torch.zeros(1, 0)
             T_w_ee, open_both = ee_from_state(b.state)  # (B, 2, 4, 4), (B, 2) at t and t + dt
             T_c0_w = b.T_cam_from_world_inputs[:, 0].float()
             T_c0_ee, opening = T_c0_w @ T_w_ee[:, 0], open_both[:, 0]
             motion = ee_motion_in_cam0(T_c0_w, T_w_ee[:, 0], T_w_ee[:, 1])
-            for k, v in (("tokens", hooks[-1]), ("T_c0_ee", T_c0_ee), ("opening", opening), ("T_motion", motion),
-                         ("change", open_both[:, 1] - open_both[:, 0])):  # fmt: skip
+            rows = {"tokens": tokens, "token_images": token_images, "T_c0_ee": T_c0_ee, "opening": opening,
+                    "T_motion": motion, "change": open_both[:, 1] - open_both[:, 0],
+                    "first": torch.tensor([int(sample["frame_index"]) == 0])}  # fmt: skip
+            for k, v in rows.items():
                 out[k].append(v)
     return {k: torch.cat(v) for k, v in out.items()}
 
@@ -66,7 +75,8 @@ def token_loss(model: GaussianActionField, data: dict[str, torch.Tensor], idx: t
     head = model.gripper_head
     assert head is not None
     T_c0_ee = data["T_c0_ee"][idx]
-    translation, rotvec, opening_next = head(data["tokens"][idx], grid, T_c0_ee, data["opening"][idx])
+    token_images = data["token_images"][idx] if head.camera_encoder is not None else None
+    translation, rotvec, opening_next = head(data["tokens"][idx], grid, T_c0_ee, data["opening"][idx], token_images)
     change = opening_next - data["opening"][idx]
     origin = T_c0_ee[:, :3, 3]
     motion = rigid_motion(translation, rotvec, origin)
@@ -85,9 +95,9 @@ def token_loss(model: GaussianActionField, data: dict[str, torch.Tensor], idx: t
 
 def into_policy(model: GaussianActionField, src: Path, dst: Path) -> Path:
     """Save the GAF policy checkpoint ``src`` with ``model`` as its world model to ``dst``
-    (its processors are copied); the GAF architectures must match, except for the kind of gripper token,
-    which ``dst`` takes from ``model`` (e.g. the images-only token fitted for a policy trained with the
-    state-fed one: the refiner does not read the token)."""
+    (its processors are copied); the GAF architectures must match, except for the kind of gripper token
+    and its ``token_cameras``, which ``dst`` takes from ``model`` (e.g. the images-only token fitted for a
+    policy trained with the state-fed one: the refiner does not read the token)."""
     import shutil
 
     from lerobot_policy_gaf import GafPolicy
@@ -95,8 +105,9 @@ def into_policy(model: GaussianActionField, src: Path, dst: Path) -> Path:
     policy = GafPolicy.from_pretrained(src)
     if policy.gaf is None:
         raise SystemExit(f"--into-policy {src}: the policy has no world model (use_world_model=false)")
-    if policy.config.gripper_token != model.config.gripper_token:
-        policy.adopt_gripper_token(model.config.gripper_token)
+    token = (model.config.gripper_token, list(model.config.token_cameras))
+    if (policy.config.gripper_token, list(policy.config.token_cameras)) != token:
+        policy.adopt_gripper_token(*token)
     try:
         policy.gaf.load_state_dict(model.state_dict(), strict=True)
     except RuntimeError as e:
@@ -118,6 +129,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--gripper-token", choices=("images+state", "images"), default=None,
                     help="fit a fresh head of this kind instead of the checkpoint's own (images: the "
                     "images-only ablation, no end-effector state)")  # fmt: skip
+    ap.add_argument("--token-cameras", default=None, metavar="CAMS",
+                    help="comma-separated cameras the token also reads, e.g. wrist (GafModelConfig.token_cameras); "
+                    "'' for none. A fresh head is fitted when this differs from the checkpoint's")  # fmt: skip
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--lr", type=float, default=1e-3)
@@ -139,9 +153,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if config.gripper_token == "off":
         raise SystemExit(f"{args.checkpoint}: the model has no gripper token to fit (gripper_token='off')")
     state = ckpt["state_dict"]
+    changes: dict[str, Any] = {}
     if args.gripper_token is not None and args.gripper_token != config.gripper_token:
-        # The ablation: a fresh head of the other kind on the same frozen network.
-        config = dataclasses.replace(config, gripper_token=args.gripper_token)
+        changes["gripper_token"] = args.gripper_token  # the ablation: a fresh head of the other kind
+    if args.token_cameras is not None:
+        cams = tuple(c for c in args.token_cameras.split(",") if c)
+        if cams != config.token_cameras:
+            changes["token_cameras"] = cams
+    if changes:  # a fresh head on the same frozen network
+        config = dataclasses.replace(config, **changes)
         state = {k: v for k, v in state.items() if not k.startswith("gripper_head.")}
     model = GaussianActionField(config)
     missing, unexpected = model.load_state_dict(state, strict=False)
@@ -149,6 +169,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         raise SystemExit(f"{args.checkpoint}: its weights do not match its config ({(missing + unexpected)[:3]} ...)")
     pairs = FramePairs(args.dataset)
     val_pairs = pairs if args.val_dataset is None else FramePairs(args.val_dataset)
+    for ds, p in ((args.dataset, pairs), (args.val_dataset, val_pairs)):
+        lacking = [c for c in config.token_cameras if c not in p.cameras]
+        if lacking:
+            raise SystemExit(f"{ds}: lacks the token cameras {lacking} (has {list(p.cameras)}); "
+                             "pass --token-cameras with cameras it has")  # fmt: skip
     try:
         train_idx, val_idx = split_by_episode(val_pairs, args.val_episodes)
     except ValueError as e:
@@ -174,10 +199,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 _, err, hold, opening_err = token_loss(model, d, torch.arange(len(d["opening"])), grid)
                 out[f"{name}_mm"], out[f"{name}_hold_mm"] = float(err.mean() * 1e3), float(hold.mean() * 1e3)
                 out[f"{name}_opening_error"] = float(opening_err.mean())
+                first = d["first"]
+                if bool(first.any()):
+                    out[f"{name}_first_mm"] = float(err[first].mean() * 1e3)
+                    out[f"{name}_first_hold_mm"] = float(hold[first].mean() * 1e3)
         print(f"{tag}: token error at t+dt, training {out['train_mm']:.1f} mm (hold still {out['train_hold_mm']:.1f}), "
               f"held out {out['held_out_mm']:.1f} mm (hold still {out['held_out_hold_mm']:.1f}, "
               f"ratio {out['held_out_mm'] / out['held_out_hold_mm']:.3f}); opening change error "
               f"{out['train_opening_error']:.3f} / {out['held_out_opening_error']:.3f}")  # fmt: skip
+        if "held_out_first_mm" in out:
+            print(f"{tag}: held out at frame 0 ({int(val['first'].sum())} pairs), {out['held_out_first_mm']:.1f} mm "
+                  f"(hold still {out['held_out_first_hold_mm']:.1f})")  # fmt: skip
         return out
 
     before = report("before")

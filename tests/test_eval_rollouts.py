@@ -49,3 +49,14 @@ def test_arms_are_checked_before_anything_runs(tmp_path: Path) -> None:
         eval_rollouts.main(["--arm", f"gaf={tmp_path / 'missing'}", "--out", str(tmp_path / "o")])
     with pytest.raises(argparse.ArgumentTypeError, match="name=checkpoint"):
         eval_rollouts.parse_arm("gaf")
+
+
+def test_an_unknown_reference_is_refused_before_any_arm_runs(tmp_path: Path) -> None:
+    """``--references "''"`` (a shell's quotes kept inside a variable) once ran every arm, then raised a
+    traceback at the references; it is now one line, before anything runs."""
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit, match=r"--references .*unknown"):
+        eval_rollouts.main(["--arm", f"gaf={ckpt}", "--seeds", "3", "--references", "''", "--out", str(out)])
+    assert not (out / "gaf").exists()

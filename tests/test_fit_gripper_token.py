@@ -121,3 +121,79 @@ def test_into_policy_refuses_a_different_network_in_one_line(tmp_path) -> None:
     with pytest.raises(SystemExit, match="does not match the checkpoint's"):
         fit_gripper_token.into_policy(other, tmp_path / "wm", tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+def _wrist_dataset(out: Path, episodes: int = 6, length: int = 12, size: int = 32) -> Path:
+    """The EE moves 2 cm per frame along +x in even episodes and -x in odd ones, from the same start; the
+    static cameras see noise, and only the wrist camera says which way (bright: +x, dark: -x)."""
+    from gafdata.geometry import intrinsics, make_transform
+    from gafdata.writer import CameraSpec, FramePairWriter
+
+    cams = [CameraSpec("front_left", "static", size, size), CameraSpec("front_right", "static", size, size),
+            CameraSpec("wrist", "wrist", size, size)]  # fmt: skip
+    rng = np.random.default_rng(0)
+    with FramePairWriter.create(out, fps=10, cameras=cams, source={"kind": "test"}, masks=False) as w:
+        for ep in range(episodes):
+            sign = 1.0 if ep % 2 == 0 else -1.0
+            for f in range(length):
+                images = {c.name: rng.integers(0, 255, (size, size, 3), dtype=np.uint8) for c in cams[:2]}
+                level = 220 if sign > 0 else 35
+                images["wrist"] = np.clip(rng.normal(level, 10, (size, size, 3)), 0, 255).astype(np.uint8)
+                K = {c.name: intrinsics(40.0, 40.0, size / 2 - 0.5, size / 2 - 0.5) for c in cams}
+                T = {c.name: make_transform(np.eye(3), [0.1 * i - 0.3, 0.0, 1.0]) for i, c in enumerate(cams)}
+                state = np.array([0.4 + sign * 0.02 * f, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])
+                w.add_frame(task="t", images=images, K=K, T_cam_from_world=T, state=state, action=state.copy())
+            w.save_episode()
+    return out
+
+
+def test_token_cameras_let_an_images_only_token_read_where_to_go(tmp_path: Path) -> None:
+    """``--token-cameras wrist``: with the wrist camera the images-only token learns each held-out
+    episode's direction; on the static cameras alone it cannot (they carry no sign of it)."""
+    data = _wrist_dataset(tmp_path / "ds")
+    _, ckpt = _checkpoint(tmp_path)
+    base = ["--checkpoint", str(ckpt), "--dataset", str(data), "--val-episodes", "2", "--steps", "300",
+            "--batch-size", "16", "--gripper-token", "images"]  # fmt: skip
+    blind = fit_gripper_token.main([*base, "--out", str(tmp_path / "blind.pt")])["after"]
+    seeing = fit_gripper_token.main([*base, "--token-cameras", "wrist", "--out", str(tmp_path / "wrist.pt")])
+    after = seeing["after"]
+    assert blind["held_out_mm"] > 0.7 * blind["held_out_hold_mm"]
+    assert after["held_out_mm"] < 0.3 * after["held_out_hold_mm"]
+    assert after["held_out_first_mm"] < 0.3 * after["held_out_first_hold_mm"]  # at frame 0 as well
+    fitted = torch.load(tmp_path / "wrist.pt", weights_only=True)
+    assert fitted["config"]["token_cameras"] == ["wrist"]
+    with pytest.raises(SystemExit, match="lacks the token cameras"):
+        fit_gripper_token.main([*base, "--token-cameras", "top", "--out", str(tmp_path / "x.pt")])
+
+
+def test_into_policy_carries_the_token_cameras_and_the_policy_reads_them(tmp_path) -> None:
+    """A token fitted on the wrist camera, put into a refiner: the saved policy names the token camera,
+    and its init action changes with the wrist image alone."""
+    import test_policy_gaf as tp
+
+    torch.manual_seed(0)
+    wm = GafPolicy(_config(stage="world_model", gripper_token="images"))
+    wm.save_pretrained(tmp_path / "wm")
+    refiner = GafPolicy(_config(stage="refiner", world_model_path=str(tmp_path / "wm")))
+    refiner.save_pretrained(tmp_path / "rf")
+    fitted = GaussianActionField(dataclasses.replace(wm.gaf.config, token_cameras=("wrist",)))
+    fitted.load_state_dict(wm.gaf.state_dict(), strict=False)
+    with torch.no_grad():
+        fitted.gripper_head.mlp[-1].weight.normal_(0.0, 0.5)
+    fit_gripper_token.into_policy(fitted, tmp_path / "rf", tmp_path / "out")
+    out = GafPolicy.from_pretrained(tmp_path / "out")
+    assert out.config.token_cameras == ["wrist"] and "wrist" in out.config.used_cameras()
+    out.eval()
+    obs = tp.syn.batch(1, tp.SIZE, seed=2)
+    other = dict(obs, **{"observation.images.wrist": 1.0 - obs["observation.images.wrist"]})
+    with torch.no_grad():
+        a, b = out._gaussians(obs)[0], out._gaussians(other)[0]
+    assert torch.equal(a.means, b.means)
+    assert float((a.gripper_motion - b.gripper_motion).abs().max()) > 1e-5  # exactly 0 if ignored
+    # a refiner trained on that world model adopts its token cameras
+    wm2 = GafPolicy(_config(stage="world_model", gripper_token="images", token_cameras=["wrist"]))
+    loss, _ = wm2.forward(tp.syn.batch(2, tp.SIZE, time_steps=2))  # the world-model stage trains with it
+    assert torch.isfinite(loss)
+    wm2.save_pretrained(tmp_path / "wm2")
+    rf2 = GafPolicy(_config(stage="refiner", world_model_path=str(tmp_path / "wm2")))
+    assert rf2.config.token_cameras == ["wrist"]

@@ -171,3 +171,38 @@ def test_the_head_predicts_the_future_opening_so_the_common_answer_closes_an_ope
     assert float(closed.opening_change) == pytest.approx(0.0, abs=1e-4)
     # Without the current opening there is no change to report (the token's loss then refuses).
     assert GaussianActionField(small_config(gripper_token="images"))(images, K).opening_change is None
+
+
+def test_token_cameras_feed_the_token_only_and_are_required() -> None:
+    """``token_cameras``: the token reads those images too (its motion changes with them), the Gaussians
+    do not (their centres and colours stay the same), and a forward without them is refused."""
+    images, K = inputs(1, 2)
+    model = GaussianActionField(small_config(gripper_token="images", token_cameras=("wrist",))).eval()
+    with pytest.raises(ValueError, match="token camera"):
+        model(images, K)
+    wrist_a, _ = inputs(1, 1, seed=1)
+    wrist_b = 1.0 - wrist_a
+    with torch.no_grad():
+        model.gripper_head.mlp[-1].weight.normal_(0.0, 0.5)
+        a = model(images, K, token_images=wrist_a)
+        b = model(images, K, token_images=wrist_b)
+    assert torch.equal(a.means, b.means) and torch.equal(a.colors, b.colors)
+    assert float((a.gripper_motion - b.gripper_motion).abs().max()) > 1e-5  # exactly 0 if ignored
+    with pytest.raises(ValueError, match="token_images"):
+        model(images, K, token_images=torch.cat([wrist_a, wrist_a], dim=1))
+    with pytest.raises(ValueError, match="need a gripper token"):
+        small_config(token_cameras=("wrist",))
+
+
+def test_split_pair_gives_the_token_cameras_at_t_and_keeps_them_as_targets() -> None:
+    from gafmodel.world_model import split_pair
+
+    images = torch.rand(2, 3, 3, 8, 8)  # (T=2, C=3, 3, H, W): front_left, front_right, wrist
+    K, T = torch.eye(3).expand(2, 3, 3, 3), torch.eye(4).expand(2, 3, 4, 4)
+    names = ["front_left", "front_right", "wrist"]
+    b = split_pair({"images": images, "K": K, "T_cam_from_world": T}, names, token_cameras=["wrist"])
+    assert b.target_names == ["wrist"] and torch.equal(b.token_inputs[0, 0], images[0, 2])
+    assert b.K_token_inputs.shape == (1, 1, 3, 3)
+    assert split_pair({"images": images, "K": K, "T_cam_from_world": T}, names).token_inputs is None
+    with pytest.raises(ValueError, match="token cameras"):
+        split_pair({"images": images, "K": K, "T_cam_from_world": T}, names, token_cameras=["top"])

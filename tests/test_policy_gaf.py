@@ -340,3 +340,20 @@ def test_gripper_token_trains_acts_and_carries_into_the_refiner(tmp_path):
     refiner = GafPolicy(_config(stage="refiner", world_model_path=str(tmp_path / "wm")))
     assert refiner.config.gripper_token == "images+state" and refiner.gaf.gripper_head is not None
     assert torch.equal(refiner.gaf.gripper_head.mlp[-1].bias, policy.gaf.gripper_head.mlp[-1].bias)
+
+
+@pytest.mark.parametrize("token", ["images+state", "images"])
+def test_the_init_action_turns_the_token_about_the_end_effector_for_either_kind(token):
+    """The token's motion pivots at the end effector, as where it was fitted (``GaussianActionField.predict``).
+    The images-only policy once got no end-effector pose at rollout, so its motion turned about camera 1's
+    origin: a 0.05 rad turn then moved the hand by centimetres it never commanded."""
+    torch.manual_seed(0)
+    policy = GafPolicy(_config(stage="world_model", gripper_token=token)).eval()
+    with torch.no_grad():  # 10 cm along camera 1's x and a 0.05 rad turn about its z, about the EE
+        policy.gaf.gripper_head.mlp[-1].bias.copy_(torch.tensor([1.0, 0, 0, 0, 0, 0.5, 0]))
+    obs = syn.batch(1, SIZE, seed=2)
+    chunk = policy.predict_action_chunk(obs)
+    lay = calibration_layout(policy.config.calibration_names)
+    T_cam0_from_world = obs["observation.calibration"][0, lay["front_left"][1]].reshape(4, 4)
+    step = chunk[0, -1, :3] - obs["observation.state"][0, :3]
+    assert torch.allclose(step, 0.1 * T_cam0_from_world[0, :3], atol=2e-3)

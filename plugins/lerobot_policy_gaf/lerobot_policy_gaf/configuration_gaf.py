@@ -51,7 +51,8 @@ class GafConfig(PreTrainedConfig):
     Required inputs: ``observation.state`` (8-d: EE position in m (world), quaternion x, y, z, w, gripper
     opening in [0, 1]), ``observation.calibration`` (per camera 9 values of K then 16 of
     ``T_cam_from_world``, row-major, named ``<cam>.K00 .. <cam>.T33``) and
-    ``observation.images.<cam>`` for every camera in ``input_cameras`` and ``world_model_cameras``.
+    ``observation.images.<cam>`` for every camera in ``input_cameras``, ``world_model_cameras`` and
+    ``token_cameras``.
     Output: ``action``, the absolute 8-d EE command (same layout as the state). Dataset-only features
     (``masks.<cam>``, other cameras) are used for training when present and never needed at rollout.
 
@@ -111,6 +112,9 @@ class GafConfig(PreTrainedConfig):
             ``off`` (every motion from the dense head, the paper), ``images`` or ``images+state`` (one
             rigid motion of the gripper over dt, from the decoder tokens and, with ``+state``, the
             current end-effector pose and opening of ``observation.state``).
+        token_cameras: cameras the gripper token also reads, not views of the Gaussians (e.g.
+            ``["wrist"]``; ``GafModelConfig.token_cameras``); needs a gripper token. Fitted with
+            ``scripts/fit_gripper_token.py --token-cameras``; a refiner adopts its world model's.
         loss_gripper_token, loss_gripper_mask: weights of the token's terms (motion error at the EE
             origin in m + rotation error in rad + opening error; BCE of the gripper weight), with
             ``motion_supervision``.
@@ -161,6 +165,7 @@ class GafConfig(PreTrainedConfig):
     loss_gripper_depth: float = _LOSS.gripper_depth
     loss_gripper_future: float = _LOSS.gripper_future
     gripper_token: str = _WORLD_MODEL.gripper_token
+    token_cameras: list[str] = field(default_factory=list)
     loss_gripper_token: float = _LOSS.gripper_token
     loss_gripper_mask: float = _LOSS.gripper_mask
     render_backend: str = "auto"
@@ -217,6 +222,9 @@ class GafConfig(PreTrainedConfig):
             raise ValueError(
                 f"policy.gripper_token must be 'off', 'images' or 'images+state', got {self.gripper_token!r}"
             )
+        if self.token_cameras and self.gripper_token == "off":
+            raise ValueError(f"policy.token_cameras={self.token_cameras} need policy.gripper_token "
+                             "'images' or 'images+state'")  # fmt: skip
         bad = {k: v for k, v in self.gripper_loss_weights().items() if not v >= 0}
         if bad:
             raise ValueError(f"policy gripper loss weights must be >= 0, got {bad}")
@@ -224,8 +232,11 @@ class GafConfig(PreTrainedConfig):
             raise ValueError(f"policy.guidance_mesh must be 'collision' or 'visual', got {self.guidance_mesh!r}")
 
     def world_model_config(self) -> GafModelConfig:
-        """The world model's :class:`GafModelConfig`: the ``model_size`` preset with ``gripper_token``."""
-        return GafModelConfig.preset(self.model_size, gripper_token=self.gripper_token)
+        """The world model's :class:`GafModelConfig`: the ``model_size`` preset with ``gripper_token`` and
+        ``token_cameras``."""
+        return GafModelConfig.preset(
+            self.model_size, gripper_token=self.gripper_token, token_cameras=tuple(self.token_cameras)
+        )
 
     def refiner_config(self) -> RefinerConfig:
         """The refiner's :class:`RefinerConfig`: the ``model_size`` preset, the :data:`REFINER_FLAGS` fields,
@@ -288,7 +299,7 @@ class GafConfig(PreTrainedConfig):
 
     def used_cameras(self) -> list[str]:
         """Cameras needed at rollout: the world model's (when used) and the guidance cameras."""
-        cams = list(self.world_model_cameras) if self.use_world_model else []
+        cams = list(self.world_model_cameras) + list(self.token_cameras) if self.use_world_model else []
         return cams + [c for c in self.input_cameras if c not in cams]
 
     def validate_features(self) -> None:

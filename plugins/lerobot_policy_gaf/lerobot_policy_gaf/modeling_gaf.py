@@ -14,6 +14,7 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -171,10 +172,11 @@ class GafPolicy(PreTrainedPolicy):
         finally:
             cls._loading_pretrained.active = False
 
-    def adopt_gripper_token(self, token: str) -> None:
-        """Set ``gripper_token`` to ``token`` and rebuild GAF (untrained) with that kind of token head, for
+    def adopt_gripper_token(self, token: str, token_cameras: Sequence[str] = ()) -> None:
+        """Set ``gripper_token`` and ``token_cameras`` and rebuild GAF (untrained) with that token head, for
         the weights of a world model whose token differs from this config's to be loaded next."""
         self.config.gripper_token = token
+        self.config.token_cameras = list(token_cameras)
         self.gaf = GaussianActionField(self.config.world_model_config())
 
     def _load_world_model(self) -> None:
@@ -196,10 +198,11 @@ class GafPolicy(PreTrainedPolicy):
                 f"policy.model_size {self.config.model_size!r}; "
                 f"pass --policy.model_size={cfg.get('model_size')}"
             )
-        token = cfg.get("gripper_token", "off")
-        if token != self.config.gripper_token:  # the refiner's GAF is the world model's: adopt its token
-            log.info("GAF world model %s has gripper_token=%s: using it", ckpt, token)
-            self.adopt_gripper_token(token)
+        token, token_cams = cfg.get("gripper_token", "off"), list(cfg.get("token_cameras") or [])
+        if (token, token_cams) != (self.config.gripper_token, list(self.config.token_cameras)):
+            # the refiner's GAF is the world model's: adopt its token
+            log.info("GAF world model %s has gripper_token=%s, token_cameras=%s: using it", ckpt, token, token_cams)
+            self.adopt_gripper_token(token, token_cams)
         state = load_file(str(ckpt / "model.safetensors"))
         sub = {k[len("gaf.") :]: v for k, v in state.items() if k.startswith("gaf.")}
         if not sub:
@@ -294,6 +297,7 @@ class GafPolicy(PreTrainedPolicy):
             all_cams,
             cfg.world_model_cameras,
             cfg.target_cameras,
+            cfg.token_cameras,
         )
         if cfg.scene_priors and self.training and not self.gaf.has_scene_priors:
             # Under DDP every rank starts from rank 0's first sample (that of one process at the global
@@ -361,21 +365,27 @@ class GafPolicy(PreTrainedPolicy):
 
     # -- inference -----------------------------------------------------------------------------------
     def _gaussians(self, batch: dict[str, Tensor]) -> tuple[Any, Tensor, Tensor, Tensor, Any]:
-        """GAF on the world-model cameras: Gaussians, their K, T_cam_from_world, images and, with
-        ``gripper_token=images+state``, the gripper mesh rendered at the current state into those views
-        (``guidance_mesh``, the mesh GAF's gripper terms were trained with; its mask replaces the learned
-        gripper weight, and :meth:`_init_action` reuses it), else None."""
+        """GAF on the world-model cameras: Gaussians, their K, T_cam_from_world, images and, with a gripper
+        token, the gripper mesh rendered at the current state into those views (``guidance_mesh``, the
+        mesh GAF's gripper terms were trained with; its mask replaces the learned gripper weight, and
+        :meth:`_init_action` reuses it), else None. Either kind of token gets the current end-effector
+        pose and opening: ``images+state`` reads them; for ``images`` they only place the pivot of its
+        motion (as in :meth:`GaussianActionField.predict`, where the token was fitted) and turn its
+        predicted opening into a change."""
         assert self.gaf is not None
         images, K, T = self._camera_tensors(batch, list(self.config.world_model_cameras))
-        if not self.gaf.needs_state:
-            return self.gaf(images, K), K, T, images, None
+        tok: dict[str, Tensor] = {}
+        if self.config.token_cameras:
+            tok["token_images"] = self._camera_tensors(batch, list(self.config.token_cameras))[0]
+        if self.gaf.gripper_head is None:
+            return self.gaf(images, K, **tok), K, T, images, None
         state = batch[STATE_KEY]
         state = state[:, 0] if state.dim() == 3 else state
         T_world_from_ee, opening = self._ee(state)
         H, W = images.shape[-2:]
         gripper = render_gripper_in_views(K, T, T_world_from_ee, opening, W, H, self.config.guidance_mesh)
         T_cam0_from_ee = T[:, 0].float() @ T_world_from_ee
-        return self.gaf(images, K, T_cam0_from_ee, opening, gripper.mask), K, T, images, gripper
+        return self.gaf(images, K, T_cam0_from_ee, opening, gripper.mask, **tok), K, T, images, gripper
 
     def _gaf_renders(self, batch: dict[str, Tensor], inp: RefinerInputs, gauss: Any = None) -> Tensor:
         """The guidance's GAF channel, ``(B, C, 3, H, W)``: GAF's scene rendered into each guidance camera,
