@@ -1,8 +1,9 @@
 """The main job, ``gafdata demo``: the whole GAF pipeline on the embedded PyBullet default.
 
 simulate push_button demos -> convert -> validate -> contact sheet -> train the world model
-(``lerobot-train --policy.stage=world_model``) -> render current and future views -> train the refiner
-(``--policy.stage=refiner``) -> roll out with ``lerobot-eval`` -> summary.
+(``lerobot-train --policy.stage=world_model``) -> render current and future views -> fit its gripper
+token on the frozen network, reading the wrist camera too (:mod:`gaf.token_fit`) -> train the refiner
+(``--policy.stage=refiner``) on that world model -> roll out with ``lerobot-eval`` -> summary.
 
 Every step runs the same command a user would type through the pipeline runner that
 ``scripts/reproduce.py`` uses too (:mod:`gaf.pipeline`; its log goes to ``<out>/logs/<step>.log``), so a
@@ -11,6 +12,7 @@ failing step names itself, shows the end of its log and says what to try. No dow
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import time
@@ -37,9 +39,10 @@ class DemoConfig:
     # A dataclass field list: the same shape as gafmodel.config's on purpose.
     out: Path = Path("runs/demo")
     task: str = "push_button"
-    episodes: int = 8
+    episodes: int = 20
     seed: int = 0
     world_model_steps: int = 150
+    token_steps: int = 1500
     refiner_steps: int = 300
     batch_size: int = 2
     eval_episodes: int = 8
@@ -124,7 +127,9 @@ class Demo:
         # From scratch (no MASt3R here): start at the rig's geometry with the table top (world z = 0 in our
         # PyBullet scenes) as the first surface, and train the backbone at the heads' rate.
         priors = ["--policy.prior_plane_height=0.0", "--policy.backbone_lr_scale=1.0"]
-        ckpt = self._train("world_model", steps, [*self._schedule(steps, 1e-3), *priors])
+        # A gripper token (fitted on its own next): its motion head then has the gripper-weight channel.
+        token = ["--policy.gripper_token=images+state"]
+        ckpt = self._train("world_model", steps, [*self._schedule(steps, 1e-3), *priors, *token])
         self.state.made["world_model"] = ckpt
         return str(ckpt)
 
@@ -137,6 +142,36 @@ class Demo:
         self.state.made["renders"] = self.out / "renders"
         self.state.figures["world_model"] = metrics
         return ", ".join(f"{k} {v:.2f}" for k, v in metrics.items() if isinstance(v, float)) + f" ({paths[0]})"
+
+    def fit_token(self) -> str:
+        """The gripper token fitted on the world model's frozen decoder tokens and the wrist camera (an
+        images-only token: with the end-effector state it learns the state's shortcut and never reads
+        where the button is; ``docs/benchmarks.md``); the world model with it replaces the trained one."""
+        from gaf.token_fit import main as fit_token
+
+        c = self.cfg
+        wm, out = self.state.made["world_model"], self.out / "token"
+        held_out = 2 if c.episodes >= 8 else 1
+        args = [
+            "--checkpoint", str(wm), "--dataset", str(self.state.made["dataset"]), "--val-episodes", str(held_out),
+            "--steps", str(c.token_steps), "--token-cameras", "wrist", "--gripper-token", "images",
+            "--seed", str(c.seed), "--out", str(out / "model.pt"), "--into-policy", str(wm), str(out / "world_model"),
+        ]  # fmt: skip
+        out.mkdir(parents=True, exist_ok=True)
+        log = self.out / "logs" / "fit_token.log"
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with log.open("w") as f, contextlib.redirect_stdout(f):
+            try:
+                result = fit_token(args)
+            except SystemExit as e:
+                raise GafDataError(f"{e} (log: {log})") from None
+        self.state.made["world_model"] = out / "world_model"
+        after = result["after"]
+        self.state.figures["token"] = after
+        ratio = after["held_out_mm"] / after["held_out_hold_mm"]
+        return (f"held-out end-effector error at t+dt {after['held_out_mm']:.1f} mm against "
+                f"{after['held_out_hold_mm']:.1f} mm holding still ({ratio:.2f}x; {result['n_held_out']} pairs of "
+                f"{held_out} episode(s) the token was not fitted on)")  # fmt: skip
 
     def train_refiner(self) -> str:
         steps = self.cfg.refiner_steps
@@ -171,6 +206,7 @@ class Demo:
             ("contact sheet", self.contact_sheet, None),
             ("train world model", self.train_world_model, "lerobot_policy_gaf"),
             ("render current and future", self.render_predictions, "gafmodel.evaluation"),
+            ("fit gripper token", self.fit_token, "lerobot_policy_gaf"),
             ("train refiner", self.train_refiner, "lerobot_policy_gaf"),
             ("evaluate", self.evaluate, "lerobot_env_gaf"),
         ]

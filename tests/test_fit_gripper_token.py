@@ -1,12 +1,10 @@
-"""scripts/fit_gripper_token.py: the token is fitted on frozen decoder tokens and generalises to a held-out
-episode of a motion that is a function of the end-effector state."""
+"""gaf.token_fit (scripts/fit_gripper_token.py): the token is fitted on frozen decoder tokens and
+generalises to a held-out episode of a motion that is a function of the end-effector state."""
 
 from __future__ import annotations
 
 import dataclasses
-import runpy
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -15,12 +13,8 @@ from lerobot_policy_gaf import GafPolicy
 from test_policy_gaf import _config
 from test_world_model import small_config
 
+import gaf.token_fit as fit_gripper_token
 from gafmodel.world_model import GaussianActionField
-
-#: The script's functions, run by runpy (scripts are not a package).
-fit_gripper_token = SimpleNamespace(
-    **runpy.run_path(str(Path(__file__).resolve().parents[1] / "scripts" / "fit_gripper_token.py"))
-)
 
 
 def _dataset(out: Path, episodes: int = 4, length: int = 12, size: int = 32) -> Path:
@@ -197,3 +191,20 @@ def test_into_policy_carries_the_token_cameras_and_the_policy_reads_them(tmp_pat
     wm2.save_pretrained(tmp_path / "wm2")
     rf2 = GafPolicy(_config(stage="refiner", world_model_path=str(tmp_path / "wm2")))
     assert rf2.config.token_cameras == ["wrist"]
+
+
+def test_a_lerobot_train_checkpoint_folder_is_fitted_like_a_model_file(tmp_path) -> None:
+    """``--checkpoint`` takes a GAF policy folder (what ``lerobot-train`` writes) as well as a ``model.pt``;
+    a missing path is one line."""
+    torch.manual_seed(0)
+    wm = GafPolicy(_config(stage="world_model", gripper_token="images+state"))
+    wm.save_pretrained(tmp_path / "wm")
+    data = _dataset(tmp_path / "ds")
+    args = ["--checkpoint", str(tmp_path / "wm"), "--dataset", str(data), "--val-episodes", "1", "--steps", "100",
+            "--batch-size", "16", "--out", str(tmp_path / "fit.pt")]  # fmt: skip
+    out = fit_gripper_token.main(args)
+    assert out["after"]["held_out_mm"] < 0.5 * out["after"]["held_out_hold_mm"]
+    fitted = torch.load(tmp_path / "fit.pt", weights_only=True)
+    assert fitted["config"] == wm.gaf.config.to_dict()
+    with pytest.raises(SystemExit, match="no such file"):
+        fit_gripper_token.main([*args[:1], str(tmp_path / "missing.pt"), *args[2:]])

@@ -17,6 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", default=d.task, help=f"task to simulate (default {d.task})")
     p.add_argument("--episodes", type=int, default=d.episodes, help="demos to simulate")
     p.add_argument("--world-model-steps", type=int, default=d.world_model_steps, help="lerobot-train steps")
+    p.add_argument("--token-steps", type=int, default=d.token_steps, help="steps of the gripper token's fit")
     p.add_argument("--refiner-steps", type=int, default=d.refiner_steps, help="lerobot-train steps")
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes, help="lerobot-eval rollouts")
     p.add_argument("--size", type=int, default=d.image_size, help="camera image size in pixels (square)")
@@ -34,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
         episodes=args.episodes,
         seed=args.seed,
         world_model_steps=args.world_model_steps,
+        token_steps=args.token_steps,
         refiner_steps=args.refiner_steps,
         eval_episodes=args.eval_episodes,
         image_size=args.size,
