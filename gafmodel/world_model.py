@@ -362,8 +362,8 @@ class PairBatch:
     ``targets (B, 2, M, 3, H, W)`` at t and t + dt, ``K_targets (B, 2, M, 3, 3)``,
     ``T_cam_from_world_targets (B, 2, M, 4, 4)``; ``input_names``, ``target_names``; ``state (B, 2, 8)``
     (end-effector position m, quaternion x, y, z, w, opening, at t and t + dt) or None;
-    ``token_inputs (B, Vt, 3, H, W)``, ``K_token_inputs (B, Vt, 3, 3)`` at t: the images of the gripper
-    token's extra cameras (``GafModelConfig.token_cameras``), or None.
+    ``token_inputs (B, Vt, 3, H, W)`` at t: the images of the gripper token's extra cameras
+    (``GafModelConfig.token_cameras``), or None.
     """
 
     inputs: Tensor
@@ -377,7 +377,6 @@ class PairBatch:
     target_names: list[str]
     state: Tensor | None = None
     token_inputs: Tensor | None = None
-    K_token_inputs: Tensor | None = None
 
     def to(self, device: torch.device | str) -> PairBatch:
         return dataclasses.replace(
@@ -463,7 +462,6 @@ def split_pair(
         target_names=list(target_cameras),
         state=None if state is None else b(state).float(),
         token_inputs=images[:, 0, ki] if ki else None,
-        K_token_inputs=K[:, 0, ki] if ki else None,
     )
 
 

@@ -202,7 +202,7 @@ def test_split_pair_gives_the_token_cameras_at_t_and_keeps_them_as_targets() -> 
     names = ["front_left", "front_right", "wrist"]
     b = split_pair({"images": images, "K": K, "T_cam_from_world": T}, names, token_cameras=["wrist"])
     assert b.target_names == ["wrist"] and torch.equal(b.token_inputs[0, 0], images[0, 2])
-    assert b.K_token_inputs.shape == (1, 1, 3, 3)
+    assert b.token_inputs.shape == (1, 1, 3, 8, 8)
     assert split_pair({"images": images, "K": K, "T_cam_from_world": T}, names).token_inputs is None
     with pytest.raises(ValueError, match="token cameras"):
         split_pair({"images": images, "K": K, "T_cam_from_world": T}, names, token_cameras=["top"])
