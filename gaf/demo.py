@@ -12,7 +12,6 @@ failing step names itself, shows the end of its log and says what to try. No dow
 
 from __future__ import annotations
 
-import contextlib
 import json
 import shutil
 import time
@@ -147,25 +146,13 @@ class Demo:
         """The gripper token fitted on the world model's frozen decoder tokens and the wrist camera (an
         images-only token: with the end-effector state it learns the state's shortcut and never reads
         where the button is; ``docs/benchmarks.md``); the world model with it replaces the trained one."""
-        from gaf.token_fit import main as fit_token
-
         c = self.cfg
-        wm, out = self.state.made["world_model"], self.out / "token"
         held_out = 2 if c.episodes >= 8 else 1
-        args = [
-            "--checkpoint", str(wm), "--dataset", str(self.state.made["dataset"]), "--val-episodes", str(held_out),
-            "--steps", str(c.token_steps), "--token-cameras", "wrist", "--gripper-token", "images",
-            "--seed", str(c.seed), "--out", str(out / "model.pt"), "--into-policy", str(wm), str(out / "world_model"),
-        ]  # fmt: skip
-        out.mkdir(parents=True, exist_ok=True)
-        log = self.out / "logs" / "fit_token.log"
-        log.parent.mkdir(parents=True, exist_ok=True)
-        with log.open("w") as f, contextlib.redirect_stdout(f):
-            try:
-                result = fit_token(args)
-            except SystemExit as e:
-                raise GafDataError(f"{e} (log: {log})") from None
-        self.state.made["world_model"] = out / "world_model"
+        wm, result = self.runner.fit_token(
+            "fit_token", self.state.made["world_model"], self.state.made["dataset"], self.out / "token",
+            c.token_steps, c.seed, held_out,
+        )  # fmt: skip
+        self.state.made["world_model"] = wm
         after = result["after"]
         self.state.figures["token"] = after
         ratio = after["held_out_mm"] / after["held_out_hold_mm"]

@@ -1,15 +1,18 @@
 """The pipeline runner shared by ``gafdata demo`` and ``scripts/reproduce.py``: simulate, convert, train,
 roll out, each step the command a user would type.
 
-Every step runs ``gafdata sim`` / ``gafdata convert`` / ``lerobot-train`` / ``lerobot-eval`` in a child
+Every step runs ``gafdata sim`` / ``gafdata convert`` / ``lerobot-train`` / ``python -m gaf.token_fit`` /
+``lerobot-eval`` in a child
 process with its output in ``<out>/logs/<name>.log``; a failing step raises :class:`StepFailed` naming the
 step, its exit status, the end of its log and the log's path. A step whose result is already on disk (the
-demos' ``scene.json``, the dataset's ``meta/gaf.json``, the checkpoint, ``eval_info.json``) is skipped, so
+demos' ``scene.json``, the dataset's ``meta/gaf.json``, the checkpoint, the token fit's ``fit.json``,
+``eval_info.json``) is skipped, so
 an interrupted run continues where it stopped.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -17,6 +20,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from gaf.rollouts import BIN, lerobot_eval_command
 from gafdata.errors import GafDataError
@@ -65,6 +69,23 @@ def train_command(
         f"--policy.device={device}", "--policy.push_to_hub=false", f"--steps={steps}", f"--batch_size={batch_size}",
         "--num_workers=0", f"--log_freq={log_freq}", f"--save_freq={steps}", f"--output_dir={out}",
         "--wandb.enable=false", f"--seed={seed}", *tail,
+    ]  # fmt: skip
+
+
+def token_fit_command(
+    checkpoint: Path, dataset: Path, out: Path, steps: int, seed: int, val_episodes: int,
+    val_dataset: Path | None = None, token_cameras: str = "wrist", kind: str = "images",
+) -> list[str]:  # fmt: skip
+    """``python -m gaf.token_fit``: the gripper token of the world-model checkpoint folder ``checkpoint``
+    fitted for ``steps`` steps on ``dataset`` (held out: the last ``val_episodes`` episodes of
+    ``val_dataset``, default ``dataset``), reading ``token_cameras``; writes ``out/model.pt``, the policy
+    ``out/world_model`` and, last, ``out/fit.json``."""
+    val = ["--val-dataset", str(val_dataset)] if val_dataset is not None else []
+    return [
+        sys.executable, "-m", "gaf.token_fit", "--checkpoint", str(checkpoint), "--dataset", str(dataset),
+        "--val-episodes", str(val_episodes), *val, "--steps", str(steps), "--token-cameras", token_cameras,
+        "--gripper-token", kind, "--seed", str(seed), "--out", str(out / "model.pt"),
+        "--into-policy", str(checkpoint), str(out / "world_model"), "--json", str(out / "fit.json"),
     ]  # fmt: skip
 
 
@@ -150,6 +171,25 @@ class PipelineRunner:
         if not ckpt.is_dir():
             raise StepFailed(f"{name}: lerobot-train finished but wrote no checkpoint at {ckpt}")
         return ckpt
+
+    def fit_token(
+        self, name: str, checkpoint: Path, dataset: Path, out: Path, steps: int, seed: int, val_episodes: int,
+        val_dataset: Path | None = None, token_cameras: str = "wrist", kind: str = "images",
+    ) -> tuple[Path, dict[str, Any]]:  # fmt: skip
+        """The world model ``checkpoint`` with its gripper token fitted (:func:`token_fit_command`) and the
+        fit's figures (``gaf.token_fit``'s result), unless ``out/fit.json`` says it is done already."""
+        done = out / "fit.json"
+        if not done.is_file():
+            if out.exists():
+                shutil.rmtree(out)
+            out.mkdir(parents=True)
+            cmd = token_fit_command(
+                checkpoint, dataset, out, steps, seed, val_episodes, val_dataset, token_cameras, kind
+            )
+            self.sh(name, cmd)
+        if not done.is_file():
+            raise StepFailed(f"{name}: gaf.token_fit finished but wrote no {done}")
+        return out / "world_model", json.loads(done.read_text())
 
     def roll_out(
         self, name: str, ckpt: Path, task: str, seeds: range, out: Path, image_size: int, n_novel: int,

@@ -67,6 +67,11 @@ class Budget:
     eval_episode_length: int | None = None
     #: Unseen seeds per task of the multi-task section (None: ``eval_seeds``).
     multi_eval_seeds: int | None = None
+    #: Steps of the gripper-token fit after the world-model stage (``gaf.token_fit``: an images-only token
+    #: reading ``token_cameras`` on the frozen network, as ``gafdata demo`` fits it); 0: no token, the
+    #: world model as trained (the paper's dense motion head alone).
+    token_steps: int = 0
+    token_cameras: str = "wrist"
     #: Extra options of the diffusion baseline (the smoke budget samples with 2 DDIM steps).
     diffusion_extra: list[str] = field(default_factory=list)
     extra_train: list[str] = field(default_factory=list)
@@ -165,10 +170,34 @@ class Reproduction(PipelineRunner):
         scratch = ["--policy.prior_plane_height=0.0", "--policy.backbone_lr_scale=1.0"]
         if stage != "world_model" or self.budget_name == "gpu":
             scratch = []
+        # A gripper token to fit next (gaf.token_fit): its motion head then has the gripper-weight channel.
+        token = ["--policy.gripper_token=images+state"] if stage == "world_model" and b.token_steps else []
         return [
             "--policy.type=gaf", f"--policy.stage={stage}", f"--policy.model_size={b.model_size}",
-            *b.schedule_args(steps, lr), *scratch, *b.extra_train, *(extra or []),
+            *b.schedule_args(steps, lr), *scratch, *token, *b.extra_train, *(extra or []),
         ]  # fmt: skip
+
+    def world_model(self, task: str, data: Path) -> Path:
+        """The world model of ``task`` trained on ``data``: with its gripper token fitted when the budget
+        fits one (held out on the task's test demos), else as ``lerobot-train`` left it."""
+        b = self.b
+        wm = self.train_run(f"{task}_world_model", data, self.gaf_policy_args("world_model"), b.world_model_steps)
+        if not b.token_steps:
+            return wm
+        test = self.dataset(f"{task}_test", [self.demos(task, "test")])
+        return self.fitted(task, wm, data, test, b.test_demos)
+
+    def fitted(self, name: str, wm: Path, data: Path, val: Path | None, val_episodes: int) -> Path:
+        """``wm`` with its gripper token fitted on ``data`` (held out: the last ``val_episodes`` episodes of
+        ``val``, or of ``data`` when ``val`` is None); the fit's figures go into ``results['token/<name>']``."""
+        b = self.b
+        fitted, result = self.fit_token(
+            f"fit_token_{name}", wm, data, self.out / "token" / name, b.token_steps, 0, val_episodes, val,
+            b.token_cameras,
+        )  # fmt: skip
+        self.results[f"token/{name}"] = result
+        self.save()
+        return fitted
 
     def diffusion_policy_args(self) -> list[str]:
         """LeRobot's diffusion policy from scratch (no ImageNet download), crops fitted to the image size.
@@ -206,7 +235,7 @@ class Reproduction(PipelineRunner):
             f"{task}_inputs", [self.demos(task, "train")],
             ["--pybullet-cameras", "front_left,front_right,wrist", "--pybullet-no-masks"],
         )  # fmt: skip
-        wm = self.train_run(f"{task}_world_model", data, self.gaf_policy_args("world_model"), b.world_model_steps)
+        wm = self.world_model(task, data)
         full = self.train_run(
             f"{task}_gaf", data, self.gaf_policy_args("refiner", [f"--policy.world_model_path={wm}"]),
             b.policy_steps,
@@ -238,12 +267,7 @@ class Reproduction(PipelineRunner):
         """Reconstruction section of ``task``: the world model's metrics on held-out demos, and renders."""
         from gaf.evaluation import evaluate_checkpoint, save_prediction_renders
 
-        wm = self.out / "train" / f"{task}_world_model" / "checkpoints" / "last" / "pretrained_model"
-        if not wm.is_dir():
-            data = self.dataset(task, [self.demos(task, "train")])
-            wm = self.train_run(
-                f"{task}_world_model", data, self.gaf_policy_args("world_model"), self.b.world_model_steps
-            )
+        wm = self.world_model(task, self.dataset(task, [self.demos(task, "train")]))
         test = self.dataset(f"{task}_test", [self.demos(task, "test")])
         metrics = evaluate_checkpoint(wm, test, max_pairs=64 if self.budget_name != "gpu" else None)
         save_prediction_renders(wm, test, self.figdir / f"renders_{task}")
@@ -259,6 +283,8 @@ class Reproduction(PipelineRunner):
         dirs = [self.demos(t, "train") for t in b.multi_tasks]
         data = self.dataset("multitask", dirs)
         wm = self.train_run("multitask_world_model", data, self.gaf_policy_args("world_model"), b.world_model_steps)
+        if b.token_steps:  # held out: the last task's last demo
+            wm = self.fitted("multitask", wm, data, None, 1)
         steps = b.policy_steps * max(1, len(b.multi_tasks) // 2)
         full = self.train_run(
             "multitask_gaf", data,

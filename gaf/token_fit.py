@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 import time
 from pathlib import Path
@@ -162,6 +163,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         help="also copy the fitted GAF into the GAF policy checkpoint SRC (world-model or refiner stage, "
         "trained on this world model) and save it as DST",
     )  # fmt: skip
+    ap.add_argument("--json", default=None, metavar="OUT", help="also write the figures (before/after) as JSON")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -192,7 +194,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             raise SystemExit(f"{ds}: lacks the token cameras {lacking} (has {list(p.cameras)}); "
                              "pass --token-cameras with cameras it has")  # fmt: skip
     try:
-        train_idx, val_idx = split_by_episode(val_pairs, args.val_episodes)
+        train_idx, val_idx = split_by_episode(val_pairs, args.val_episodes, held_out_only=args.val_dataset is not None)
     except ValueError as e:
         raise SystemExit(f"{args.val_dataset or args.dataset}: {e}") from None
     if args.val_dataset is not None:
@@ -250,7 +252,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print(f"wrote {args.out} ({time.perf_counter() - t0:.0f} s)")
     if args.into_policy:
         print(f"wrote {into_policy(model, Path(args.into_policy[0]), Path(args.into_policy[1]))}")
-    return {"before": before, "after": after, "n_train": len(train_idx), "n_held_out": len(val_idx)}
+    result = {"before": before, "after": after, "n_train": len(train_idx), "n_held_out": len(val_idx)}
+    if args.json:  # written last: its presence says the whole fit finished
+        Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
+    return result
 
 
 if __name__ == "__main__":

@@ -428,13 +428,15 @@ def load_pair(dataset: str | Path, index: int) -> tuple[dict[str, torch.Tensor],
     return pairs[index % len(pairs)], list(pairs.cameras)
 
 
-def split_by_episode(pairs: Any, val_episodes: int) -> tuple[list[int], list[int]]:
+def split_by_episode(pairs: Any, val_episodes: int, held_out_only: bool = False) -> tuple[list[int], list[int]]:
     """Pair indices of the training and the held-out episodes (the last ``val_episodes`` episodes) of a
-    :class:`gafdata.pairs.FramePairs`; ValueError when it has no more episodes than that."""
+    :class:`gafdata.pairs.FramePairs`; ValueError when it has no more episodes than that (with
+    ``held_out_only``, a dataset only held out from, when it has fewer)."""
     ep_of_pair = np.asarray(pairs.data.episode_index)[pairs.starts]
     episodes = sorted(set(ep_of_pair.tolist()))
-    if len(episodes) <= val_episodes:
-        raise ValueError(f"dataset has {len(episodes)} episodes; need more than --val-episodes {val_episodes}")
+    if len(episodes) < val_episodes + (0 if held_out_only else 1):
+        need = "at least" if held_out_only else "more than"
+        raise ValueError(f"dataset has {len(episodes)} episodes; need {need} --val-episodes {val_episodes}")
     val = set(episodes[-val_episodes:])
     train_idx = [i for i, e in enumerate(ep_of_pair) if e not in val]
     val_idx = [i for i, e in enumerate(ep_of_pair) if e in val]

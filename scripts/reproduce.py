@@ -80,7 +80,7 @@ PAPER_MULTI = {"diffusion": [55, 50, 39, 18], "gaf": [59, 85, 57, 79]}
 BUDGETS: dict[str, Budget] = {
     "smoke": Budget(
         tasks=["push_button"], recon_tasks=["push_button"], multi_tasks=["push_button", "close_laptop"],
-        demos=1, test_demos=1, eval_seeds=1, world_model_steps=2, policy_steps=2, policy_lr=3e-4,
+        demos=1, test_demos=1, eval_seeds=1, world_model_steps=2, policy_steps=2, token_steps=2, policy_lr=3e-4,
         world_model_lr=1e-3, warmup_fraction=0.1, batch_size=2, model_size="tiny", image_size=32, n_novel=1,
         grid=2, eval_episode_length=8,
         extra_train=["--policy.lpips_weight=0"],
@@ -88,11 +88,14 @@ BUDGETS: dict[str, Budget] = {
     ),
     "cpu": Budget(
         # One task with 40 paired seeds per arm rather than three with 5: intervals narrow enough to
-        # tell arms apart (Wilson half-width <= 0.16 at n = 40).
-        tasks=["push_button"], recon_tasks=["close_microwave", "lift_lid"],
-        multi_tasks=MULTI_TASKS, demos=8, test_demos=2, eval_seeds=40, multi_eval_seeds=5,
-        world_model_steps=150, policy_steps=300, policy_lr=3e-4, world_model_lr=1e-3, warmup_fraction=0.1,
-        batch_size=4, model_size="tiny", image_size=64, n_novel=2, grid=3, extra_train=["--policy.lpips_weight=0"],
+        # tell arms apart (Wilson half-width <= 0.16 at n = 40). The sizes are gafdata demo's (20 demos,
+        # 128 px, batch 2, 150 world-model steps, a 1500-step wrist token fit, 300 steps per acting arm);
+        # the reconstruction is push_button's own world model, held out on its test demos.
+        tasks=["push_button"], recon_tasks=["push_button"],
+        multi_tasks=MULTI_TASKS, demos=20, test_demos=2, eval_seeds=40, multi_eval_seeds=5,
+        world_model_steps=150, policy_steps=300, token_steps=1500, policy_lr=3e-4, world_model_lr=1e-3,
+        warmup_fraction=0.1, batch_size=2, model_size="tiny", image_size=128, n_novel=4, grid=3,
+        extra_train=["--policy.lpips_weight=0"],
         # LeRobot's default diffusion UNet (down_dims 512-2048, ~250M parameters, horizon 64, 100 DDPM
         # steps) runs 6-8 s per training step on 2 cores; a 4x narrower one with DDIM fits the hour.
         diffusion_extra=["--policy.down_dims=[128,256,512]", "--policy.horizon=16", "--policy.n_action_steps=8",
@@ -102,7 +105,8 @@ BUDGETS: dict[str, Budget] = {
         # The paper's rates: world model 2e-5, refiner 1e-4 (also LeRobot diffusion's default), with
         # 500 warm-up steps of 100k.
         tasks=ALL_TASKS, recon_tasks=RECON_TASKS, multi_tasks=MULTI_TASKS, demos=20, test_demos=5,
-        eval_seeds=100, world_model_steps=50_000, policy_steps=100_000, policy_lr=1e-4, world_model_lr=2e-5,
+        eval_seeds=100, world_model_steps=50_000, policy_steps=100_000, token_steps=3000, policy_lr=1e-4,
+        world_model_lr=2e-5,
         warmup_fraction=0.005, batch_size=8, model_size="large", image_size=128, n_novel=4, grid=7, device="cuda",
     ),
 }  # fmt: skip
@@ -240,6 +244,31 @@ def _recon_lines(rec: dict[str, Any], figdir: Path, report_dir: Path) -> list[st
     return lines
 
 
+def _token_lines(results: dict[str, Any]) -> list[str]:
+    """The gripper-token fits (``gaf.token_fit``) of this run: held-out end-effector error at t + dt."""
+    fits = {k.split("/", 1)[1]: v for k, v in results.items() if k.startswith("token/")}
+    if not fits:
+        return []
+    lines = [
+        "## Gripper token fit: end-effector motion over dt on held-out pairs",
+        "",
+        "Each world model's images-only gripper token fitted on its frozen network (`python -m gaf.token_fit`),",
+        "scored on pairs of episodes it was not fitted on (the task's test demos; multi-task: the last demo).",
+        "",
+        "| world model | held-out pairs | token error (mm) | hold still (mm) | ratio | at frame 0 (mm) "
+        "| hold still at frame 0 (mm) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in fits.items():
+        a = r["after"]
+        lines.append(
+            f"| {name} | {r['n_held_out']} | {a['held_out_mm']:.1f} | {a['held_out_hold_mm']:.1f} | "
+            f"{a['held_out_mm'] / a['held_out_hold_mm']:.3f} | {_fmt(a.get('held_out_first_mm'))} | "
+            f"{_fmt(a.get('held_out_first_hold_mm'))} |"
+        )
+    return [*lines, ""]
+
+
 def _success_table(suc: dict[str, Any], head: str) -> list[str]:
     """Success rates ``k/n`` with Wilson intervals, one row per arm and reference, pooled over tasks."""
     lines = ["## Success rates (Table I layout) over unseen seeds", ""]
@@ -349,6 +378,7 @@ def write_report(report: dict[str, Any], runner: Reproduction, path: Path, cmdli
     lines = _report_header(report, runner, cmdline)
     if report.get("recon"):
         lines += _recon_lines(report["recon"], figdir, path.parent)
+    lines += _token_lines(runner.results)
     if report.get("success"):
         lines += _success_lines(report["success"], runner.b, figdir)
     if report.get("multitask"):

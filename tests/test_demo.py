@@ -29,6 +29,10 @@ def test_demo_end_to_end(tmp_path):
         assert key in made
     assert made["world_model"].endswith("token/world_model")  # the refiner's world model has the fitted token
     assert "held-out end-effector error at t+dt" in r.stdout
+    # The fit ran as its own command (python -m gaf.token_fit), its figures from the fit.json it wrote.
+    assert (out / "logs" / "fit_token.log").read_text().startswith("$ python -m gaf.token_fit --checkpoint ")
+    fit = json.loads((out / "token" / "fit.json").read_text())
+    assert summary["figures"]["token"] == fit["after"] and fit["after"]["held_out_hold_mm"] > 0
     assert (out / "sheet.png").is_file() and any((out / "renders").glob("*.png"))
     info = json.loads((out / "eval" / "eval_info.json").read_text())
     assert 0.0 <= info["overall"]["pc_success"] <= 100.0

@@ -70,6 +70,11 @@ def test_a_separate_held_out_dataset_trains_on_every_episode_of_the_other(tmp_pa
     assert out["after"]["held_out_mm"] < 0.3 * out["after"]["held_out_hold_mm"]
     # 3 training episodes against 1 held-out episode, all of the same length
     assert out["n_train"] == 3 * out["n_held_out"]
+    # Every episode of the held-out dataset may be held out (it trains nothing); more than it has may not.
+    whole = fit_gripper_token.main([*args[:7], "2", "--steps", "1", "--out", str(tmp_path / "fit2.pt")])
+    assert whole["n_held_out"] == 2 * out["n_held_out"] and whole["n_train"] == out["n_train"]
+    with pytest.raises(SystemExit, match="has 2 episodes; need at least --val-episodes 3"):
+        fit_gripper_token.main([*args[:7], "3", "--steps", "1", "--out", str(tmp_path / "fit3.pt")])
 
 
 def test_the_images_only_ablation_fits_a_fresh_head_without_state(tmp_path: Path) -> None:

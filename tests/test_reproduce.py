@@ -52,6 +52,7 @@ def test_reproduce_smoke(tmp_path):
         assert cells[method]["seeds"] == cells["gaf"]["seeds"], method  # paired: the same seeds
     assert set(cells["tests"]) == {"diffusion", "gaf_no_world_model", "gaf_init_action", "hold_still", "random"}
     assert "95 % CI" in text and "McNemar p" in text and "reference: hold still" in text
+    assert "## Gripper token fit" in text and "| push_button | " in text  # the token fits ran and are shown
     assert set(report["multitask"]) == {"push_button", "close_laptop"}
     assert report["recon"]["push_button"]["current_psnr"] > 0
     assert {c["method"] for c in report["spatial"]["cells"]} == {"gaf", "diffusion"}

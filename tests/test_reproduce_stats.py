@@ -102,6 +102,11 @@ def _dry_runner(tmp_path: Path, budget: str, monkeypatch):
         out = Path(_flag(cmd, "output_dir") or tmp_path / "unused")
         if name.startswith("train_"):
             (out / "checkpoints" / "last" / "pretrained_model").mkdir(parents=True)
+        elif name.startswith("fit_token_"):  # gaf.token_fit: the policy folder, then fit.json
+            (Path(cmd[cmd.index("--into-policy") + 2])).mkdir(parents=True)
+            after = {"held_out_mm": 3.0, "held_out_hold_mm": 100.0, "held_out_first_mm": 8.0,
+                     "held_out_first_hold_mm": 200.0}  # fmt: skip
+            Path(cmd[cmd.index("--json") + 1]).write_text(json.dumps({"after": after, "n_held_out": 7}))
         elif name.startswith("eval_"):
             # What lerobot-eval 0.6.1 writes: per-episode successes under per_task[i]["metrics"].
             n = int(_flag(cmd, "eval.n_episodes"))
@@ -169,6 +174,44 @@ def test_cpu_budget_evaluates_every_arm_on_the_same_40_unseen_seeds(tmp_path, mo
     assert tests["hold_still"]["n_paired"] == len(seeds)
     # GAF's dry run succeeds on every third seed, hold_still on none: 14 discordant pairs for GAF.
     assert tests["hold_still"]["a_only"] == 14 and tests["hold_still"]["p_mcnemar"] == pytest.approx(2 / 2**14)
+
+
+def test_cpu_budget_fits_the_wrist_token_and_acts_with_the_fitted_world_model(tmp_path, monkeypatch):
+    runner, calls, _ = _dry_runner(tmp_path, "cpu", monkeypatch)
+    runner.per_task("push_button")
+    by_name = {name: cmd for name, cmd in calls}
+    wm_ckpt = tmp_path / "cpu" / "train" / "push_button_world_model" / "checkpoints" / "last" / "pretrained_model"
+    assert _flag(by_name["train_push_button_world_model"], "policy.gripper_token") == "images+state"
+    fit = by_name["fit_token_push_button"]
+    arg = {k: fit[fit.index(k) + 1] for k in ("--checkpoint", "--val-dataset", "--token-cameras", "--gripper-token",
+                                              "--steps", "--val-episodes")}  # fmt: skip
+    b = BUDGETS["cpu"]
+    assert arg == {"--checkpoint": str(wm_ckpt), "--val-dataset": str(tmp_path / "cpu" / "data" / "push_button_test"),
+                   "--token-cameras": "wrist", "--gripper-token": "images", "--steps": str(b.token_steps),
+                   "--val-episodes": str(b.test_demos)}  # fmt: skip
+    fitted = tmp_path / "cpu" / "token" / "push_button" / "world_model"
+    assert _flag(by_name["train_push_button_gaf"], "policy.world_model_path") == str(fitted)
+    assert _flag(by_name["eval_push_button_gaf_init_action"], "policy.path") == str(fitted)
+    assert _flag(by_name["train_push_button_no_world_model"], "policy.world_model_path") is None
+    # The fit runs once: a rerun finds its fit.json; its figures reach the report.
+    assert runner.world_model("push_button", tmp_path / "cpu" / "data" / "push_button") == fitted
+    assert [name for name, _ in calls].count("fit_token_push_button") == 1
+    path = tmp_path / "results.md"
+    write_report({"errors": {}, "seconds": 1.0}, runner, path, "python scripts/reproduce.py --budget cpu")
+    assert "| push_button | 7 | 3.0 | 100.0 | 0.030 | 8.0 | 200.0 |" in path.read_text()
+
+
+def test_a_budget_without_token_steps_acts_with_the_trained_world_model(tmp_path, monkeypatch):
+    import dataclasses
+
+    monkeypatch.setitem(BUDGETS, "cpu", dataclasses.replace(BUDGETS["cpu"], token_steps=0))
+    runner, calls, _ = _dry_runner(tmp_path, "cpu", monkeypatch)
+    runner.per_task("push_button")
+    by_name = {name: cmd for name, cmd in calls}
+    assert not any(name.startswith("fit_token") for name in by_name)
+    assert _flag(by_name["train_push_button_world_model"], "policy.gripper_token") is None
+    wm_ckpt = tmp_path / "cpu" / "train" / "push_button_world_model" / "checkpoints" / "last" / "pretrained_model"
+    assert _flag(by_name["train_push_button_gaf"], "policy.world_model_path") == str(wm_ckpt)
 
 
 def test_eval_seeds_must_not_meet_demo_seeds():
