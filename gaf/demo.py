@@ -33,7 +33,7 @@ HINTS = {
 
 @dataclass
 class DemoConfig:
-    """Sizes of the demo run (defaults fit about 10 minutes on 2 CPU cores)."""
+    """Sizes of the demo run (defaults fit about 15 minutes on 2 idle CPU cores)."""
 
     # A dataclass field list: the same shape as gafmodel.config's on purpose.
     out: Path = Path("runs/demo")

@@ -2,12 +2,10 @@
 roll out, each step the command a user would type.
 
 Every step runs ``gafdata sim`` / ``gafdata convert`` / ``lerobot-train`` / ``python -m gaf.token_fit`` /
-``lerobot-eval`` in a child
-process with its output in ``<out>/logs/<name>.log``; a failing step raises :class:`StepFailed` naming the
-step, its exit status, the end of its log and the log's path. A step whose result is already on disk (the
-demos' ``scene.json``, the dataset's ``meta/gaf.json``, the checkpoint, the token fit's ``fit.json``,
-``eval_info.json``) is skipped, so
-an interrupted run continues where it stopped.
+``lerobot-eval`` in a child process with its output in ``<out>/logs/<name>.log``; a failing step raises
+:class:`StepFailed` naming the step, its exit status, the end of its log and the log's path. A step whose
+result is already on disk (the demos' ``scene.json``, the dataset's ``meta/gaf.json``, the checkpoint, the
+token fit's ``fit.json``, ``eval_info.json``) is skipped, so an interrupted run continues where it stopped.
 """
 
 from __future__ import annotations

@@ -175,8 +175,10 @@ def evaluate_model(
     """PSNR / SSIM / LPIPS of current and future views of ``model`` on up to ``max_pairs`` of ``pairs``.
 
     The inputs are ``input_cameras`` at t; the targets every other camera of the dataset at t and t + Δt.
-    Returns ``{"current_psnr", "current_ssim", "current_lpips", "future_psnr", ..., "pairs"}`` (LPIPS None
-    when the VGG weights are not on disk).
+    Returns ``{"current_psnr", "current_ssim", "current_lpips", "future_psnr", ..., "future_psnr_static",
+    "future_psnr_gripper", "future_psnr_gripper_static", "init_action_mm", "hold_still_mm", "pairs"}``
+    (LPIPS None when the VGG weights are not on disk; the gripper and init-action figures None where the
+    pairs have no end-effector state).
     """
     from gafmodel.losses import load_lpips
 
@@ -189,6 +191,12 @@ def evaluate_model(
         for m in ("psnr", "ssim", "lpips"):
             out[f"{when}_{m}"] = mean.get(f"{m}_{key}")
     out["future_psnr_static"] = mean.get("psnr_future_static")
+    # Where the motion shows (the gripper's mesh at t + dt; None without state and masks), and the init
+    # action's end-effector error at t + dt against holding still (mm, None without gripper pixels).
+    out["future_psnr_gripper"] = mean.get("psnr_future_gripper")
+    out["future_psnr_gripper_static"] = mean.get("psnr_future_gripper_static")
+    out["init_action_mm"] = mean.get("init_action_trans_mm")
+    out["hold_still_mm"] = mean.get("ee_motion_mm")
     return out
 
 

@@ -20,10 +20,13 @@ Sections (each number is written by this script from a run, with the command, bu
 
 Training: every acting arm (GAF refiner, GAF w/o world model, diffusion) trains ``policy_steps`` steps
 with the same learning rate, cosine schedule and warm-up fraction; the world-model stage trains
-``world_model_steps`` with the same warm-up fraction (``Budget.schedule_args``).
+``world_model_steps`` with the same warm-up fraction (``Budget.schedule_args``). With ``token_steps`` the
+world model's gripper token is then fitted on its frozen network and the wrist camera
+(``python -m gaf.token_fit``, held out on the task's test demos), and the GAF arms use that world model.
 
 Budgets: ``smoke`` runs in minutes and checks the script end to end (its numbers mean nothing);
-``cpu`` is what a 2-core machine does in about an hour; ``gpu`` is the full protocol (20 demos per task,
+``cpu`` is ``gafdata demo``'s sizes with 40 rollouts per arm, about 95 min on 2 idle cores (push_button's
+sections about 63, the multi-task section about 30); ``gpu`` is the full protocol (20 demos per task,
 100 unseen seeds per task, all nine tasks) for a CUDA machine.
 
 Every step is a command a user could type (``gafdata sim/convert``, ``lerobot-train``,
@@ -180,6 +183,20 @@ def plot_success(success: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def _commit() -> str:
+    """This checkout's commit (short), with ``+changes`` when the working tree differs; ``unknown`` outside git."""
+    import subprocess
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, check=True).stdout.strip()
+
+    try:
+        head = git("rev-parse", "--short", "HEAD")
+        return head + ("+changes" if git("status", "--porcelain", "--untracked-files=no") else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
 def _report_header(report: dict[str, Any], runner: Reproduction, cmdline: str) -> list[str]:
     """The report's title, provenance (command, date, budget, machine) and the budget's sizes."""
     machine = f"{platform.node() or 'unknown'}, {platform.processor() or platform.machine()}, {os.cpu_count()} cores"
@@ -194,8 +211,9 @@ def _report_header(report: dict[str, Any], runner: Reproduction, cmdline: str) -
     lines = [
         "# Reproduction report",
         "",
-        f"Written by `{cmdline}` on {date}. Budget **{runner.budget_name}**; machine: {machine};",
-        f"wall time of this invocation {report['seconds'] / 60:.1f} min. Every number below comes from this run.",
+        f"Written by `{cmdline}` on {date} at commit {_commit()}. Budget **{runner.budget_name}**; machine:",
+        f"{machine}; wall time of this invocation {report['seconds'] / 60:.1f} min. Every number below comes from",
+        "this run (steps finished by an earlier invocation with the same `--out` are reused, not redone).",
         "",
     ]
     if runner.budget_name == "smoke":
@@ -234,7 +252,20 @@ def _recon_lines(rec: dict[str, Any], figdir: Path, report_dir: Path) -> list[st
         "",
         f"Pairs evaluated per task: {n}. LPIPS is – when the VGG weights are not in the local torch cache.",
         "",
+        "The same pairs at t + dt against the static copy (the Gaussians at t rendered into the future views),",
+        "in the gripper's region (its mesh at the recorded pose), and the init action's end-effector error:",
+        "",
+        "| task | future PSNR | static copy | gripper region | static copy there | init action (mm) "
+        "| hold still (mm) |",
+        "|---|---|---|---|---|---|---|",
     ]
+    for task, m in rec.items():
+        lines.append(
+            f"| {task} | {_fmt(m.get('future_psnr'), 2)} | {_fmt(m.get('future_psnr_static'), 2)} | "
+            f"{_fmt(m.get('future_psnr_gripper'), 2)} | {_fmt(m.get('future_psnr_gripper_static'), 2)} | "
+            f"{_fmt(m.get('init_action_mm'))} | {_fmt(m.get('hold_still_mm'))} |"
+        )
+    lines.append("")
     shown = [t for t in rec if (figdir / f"renders_{t}").is_dir()]
     for t in shown:
         pngs = sorted((figdir / f"renders_{t}").glob("*.png"))[:1]

@@ -149,6 +149,29 @@ def test_init_action_arm_takes_the_gripper_command_from_the_world_model(monkeypa
     assert torch.allclose(chunk[..., 7], expected.expand(2, n).float(), atol=1e-5)
 
 
+def test_the_init_action_holds_still_where_the_gripper_pixels_have_no_opaque_gaussians(monkeypatch):
+    """A rollout crashed (``lerobot-eval`` exited, the multi-task section of the cpu reproduction lost)
+    when the gripper's mesh covered pixels whose Gaussians all had zero opacity: the policy counted
+    pixels, ``init_action`` counts Gaussians of non-zero weight, and raised. Such a sample now holds
+    still, as one whose gripper is out of view."""
+    import dataclasses
+
+    torch.manual_seed(0)
+    policy = GafPolicy(_config(stage="world_model")).eval()
+    real = policy._gaussians
+
+    def transparent(batch):
+        g, *rest = real(batch)
+        g = dataclasses.replace(g, opacities=torch.zeros_like(g.opacities))
+        return (g, *rest)
+
+    monkeypatch.setattr(policy, "_gaussians", transparent)
+    obs = syn.batch(2, SIZE)
+    chunk = policy.predict_action_chunk(obs)
+    assert torch.allclose(chunk[..., :3], obs["observation.state"][:, None, :3].expand_as(chunk[..., :3]), atol=1e-5)
+    assert torch.allclose(chunk[..., 7], obs["observation.state"][:, None, 7].expand_as(chunk[..., 7]), atol=1e-5)
+
+
 def test_refiner_stage_needs_a_world_model(tmp_path):
     with pytest.raises(WorldModelNotFoundError, match="world_model_path"):
         GafPolicy(_config(stage="refiner"))

@@ -228,6 +228,7 @@ def test_report_shows_rates_with_intervals_and_p_values(tmp_path, monkeypatch):
     path = tmp_path / "results.md"
     write_report(report, runner, path, "python scripts/reproduce.py --budget cpu")
     text = path.read_text()
+    assert re.search(r"at commit ([0-9a-f]{7,}(\+changes)?|unknown)\. Budget \*\*cpu\*\*", text), text[:400]
     assert "| GAF (full) | 14/40 (35 %, 95 % CI 22–50) |" in text
     assert "| reference: hold still (current EE pose) | 0/40 (0 %, 95 % CI 0–9) |" in text
     assert re.search(r"\| push_button \| reference: random .* \| 40 \| 14/0 \| 0\.000122 \| ", text), text
