@@ -14,13 +14,14 @@ import os
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from gaf.pipeline import PipelineRunner, StepFailed
 from gaf.rollouts import EVAL_SEED0, TEST_SEED0, TRAIN_SEED0, read_eval_successes, reference_rollouts
 from gaf.stats import paired_comparison
+from gafdata.errors import GafDataError
 
 __all__ = ["METHODS", "REFERENCES", "Budget", "Reproduction", "StepFailed", "eval_seed_range"]
 
@@ -102,8 +103,9 @@ def eval_seed_range(b: Budget, n: int | None = None) -> range:
 class Reproduction(PipelineRunner):
     """The sections of a reproduction run at budget ``b`` (named ``budget_name``) under ``out``.
 
-    ``fresh`` removes ``out`` first (else finished steps and cached results are reused); ``figdir``:
-    where the pictures the report shows go (renders of the reconstruction section).
+    ``fresh`` removes ``out`` first (else finished steps and cached results are reused, and ``out`` must
+    have been made with the same budget: :class:`GafDataError` otherwise); ``figdir``: where the pictures
+    the report shows go (renders of the reconstruction section).
     """
 
     def __init__(self, budget_name: str, b: Budget, out: Path, fresh: bool, figdir: Path) -> None:
@@ -116,6 +118,16 @@ class Reproduction(PipelineRunner):
         self.logs.mkdir(parents=True, exist_ok=True)
         self.results_path = out / "results.json"
         self.results: dict[str, Any] = json.loads(self.results_path.read_text()) if self.results_path.is_file() else {}
+        # Finished steps are reused by path, so a folder made with other sizes would mix two budgets.
+        budget = json.loads(json.dumps(asdict(b)))
+        made = self.results.get("_budget")
+        if self.results and made != budget:
+            differs = sorted(k for k in budget if made is None or made.get(k) != budget[k])
+            raise GafDataError(
+                f"{out}: made with another budget (it differs in {', '.join(differs) or 'its fields'}); "
+                "pass --fresh to redo it or another --out"
+            )
+        self.results["_budget"] = budget
         # Every command of this budget's runs, kept across reruns so the report lists them all.
         self.commands = list(self.results.get("_commands", []))
 

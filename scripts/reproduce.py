@@ -30,8 +30,9 @@ sections about 63, the multi-task section about 30); ``gpu`` is the full protoco
 100 unseen seeds per task, all nine tasks) for a CUDA machine.
 
 Every step is a command a user could type (``gafdata sim/convert``, ``lerobot-train``,
-``lerobot-eval``); logs go to ``<out>/logs``. Finished steps are skipped on a rerun (``--fresh`` redoes
-everything), so an interrupted run continues.
+``python -m gaf.token_fit``, ``lerobot-eval``); logs go to ``<out>/logs``. Finished steps are skipped on a
+rerun (``--fresh`` redoes everything), so an interrupted run continues; a folder made with another budget's
+sizes is refused in one line (exit status 2) rather than mixed in.
 
 This script holds the budgets and writes the report; the protocol runs in :mod:`gaf.reproduction` on the
 pipeline runner that ``gafdata demo`` uses too (:mod:`gaf.pipeline`), the statistics are :mod:`gaf.stats`.
@@ -51,6 +52,7 @@ from typing import Any
 
 from gaf.reproduction import METHODS, REFERENCES, Budget, Reproduction
 from gaf.stats import format_p, format_rate, wilson_interval
+from gafdata.errors import GafDataError
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -442,7 +444,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fresh", action="store_true", help="ignore results cached by an earlier run")
     args = ap.parse_args(argv)
     out = args.out or REPO / "runs" / f"reproduce-{args.budget}"
-    runner = Reproduction(args.budget, BUDGETS[args.budget], out, args.fresh, figdir=args.results.parent / "results")
+    try:
+        figdir = args.results.parent / "results"
+        runner = Reproduction(args.budget, BUDGETS[args.budget], out, args.fresh, figdir=figdir)
+    except GafDataError as e:
+        print(f"reproduce: {e}", file=sys.stderr)
+        return 2
     sections = [s.strip() for s in args.sections.split(",") if s.strip()]
     report = runner.run(sections)
     cmdline = "python scripts/reproduce.py " + " ".join(argv if argv is not None else sys.argv[1:])

@@ -214,6 +214,30 @@ def test_a_budget_without_token_steps_acts_with_the_trained_world_model(tmp_path
     assert _flag(by_name["train_push_button_gaf"], "policy.world_model_path") == str(wm_ckpt)
 
 
+def test_a_working_folder_of_another_budget_is_refused_in_one_line(tmp_path, monkeypatch, capsys):
+    """Finished steps are reused by path: the old cpu budget's 8 demos at 64 px would have been trained on
+    under the new sizes. A folder records its budget; another budget's run stops before any step."""
+    import dataclasses
+
+    out = tmp_path / "w"
+    first = Reproduction("cpu", BUDGETS["cpu"], out, fresh=False, figdir=tmp_path / "fig")
+    first.save()
+    Reproduction("cpu", BUDGETS["cpu"], out, fresh=False, figdir=tmp_path / "fig")  # the same budget: fine
+    monkeypatch.setitem(BUDGETS, "cpu", dataclasses.replace(BUDGETS["cpu"], demos=8, image_size=64))
+    code = _script["main"](["--budget", "cpu", "--out", str(out), "--results", str(tmp_path / "r.md")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert str(out) in err and "demos, image_size" in err and "--fresh" in err
+    assert not (tmp_path / "r.md").exists() and not (out / "demos").exists()
+    # A folder from before budgets were recorded is refused too; --fresh starts over.
+    legacy = tmp_path / "old"
+    legacy.mkdir()
+    (legacy / "results.json").write_text(json.dumps({"_commands": ["lerobot-train ..."]}))
+    with pytest.raises(reproduction.GafDataError, match="another budget"):
+        Reproduction("cpu", BUDGETS["cpu"], legacy, fresh=False, figdir=tmp_path / "fig")
+    assert Reproduction("cpu", BUDGETS["cpu"], legacy, fresh=True, figdir=tmp_path / "fig").results["_budget"]
+
+
 def test_eval_seeds_must_not_meet_demo_seeds():
     b = BUDGETS["cpu"]
     too_many = reproduction.Budget(**{**b.__dict__, "demos": rollouts.EVAL_SEED0 + 1})
