@@ -163,6 +163,11 @@ class GripperPoints:
         return (self.weights > 0).sum(-1)
 
 
+#: The fewest gripper Gaussians (of non-zero weight) a rigid fit of the gripper's motion takes: with fewer,
+#: :func:`init_action` raises, and a policy holds still instead (``GafPolicy._init_action``).
+MIN_GRIPPER_GAUSSIANS = 3
+
+
 def gripper_gaussians(g: Gaussians, mask: Tensor) -> GripperPoints:
     """The Gaussians whose source pixel lies in the gripper ``mask (B, V, H, W)`` (bool).
 
@@ -186,7 +191,7 @@ def init_action(
     T_world_from_cam0: Tensor,
     n_steps: int = 8,
     method: Literal["kabsch", "icp_point_to_point", "icp_point_to_plane"] = "kabsch",
-    min_points: int = 3,
+    min_points: int = MIN_GRIPPER_GAUSSIANS,
     icp_max_distance: float = 0.05,
 ) -> Tensor:
     """The init action: ``n_steps`` world-frame end-effector targets ``(B, n_steps, 4, 4)``.
@@ -209,11 +214,11 @@ def init_action(
     """
     pts = gripper_gaussians(gaussians, gripper_mask)
     counts = pts.count()
-    if (counts < max(min_points, 3)).any():
-        bad = int(torch.nonzero(counts < max(min_points, 3))[0, 0])
+    if (counts < max(min_points, MIN_GRIPPER_GAUSSIANS)).any():
+        bad = int(torch.nonzero(counts < max(min_points, MIN_GRIPPER_GAUSSIANS))[0, 0])
         raise ValueError(
             f"batch element {bad}: only {int(counts[bad])} gripper Gaussians in the mask; "
-            f"the init action needs at least {max(min_points, 3)} (is the gripper in view?)"
+            f"the init action needs at least {max(min_points, MIN_GRIPPER_GAUSSIANS)} (is the gripper in view?)"
         )
     T_wc = T_world_from_cam0.to(torch.float64)
     now_w = transform_points(T_wc, pts.now.detach().double())

@@ -35,7 +35,7 @@ from gafdata.profile import (
 from gafmodel.distributed import from_rank0
 from gafmodel.geometry import invert_transform, pose8_from_matrix, pose8_to_matrix
 from gafmodel.gripper import render_gripper_in_views
-from gafmodel.init_action import gripper_gaussians, init_action, predicted_opening
+from gafmodel.init_action import MIN_GRIPPER_GAUSSIANS, gripper_gaussians, init_action, predicted_opening
 from gafmodel.motion_supervision import ee_from_state
 from gafmodel.refiner.diffusion import (
     ActionRefiner,
@@ -414,9 +414,10 @@ class GafPolicy(PreTrainedPolicy):
         ``(B, n_action_steps)`` in [0, 1], both interpolated from now to GAF's predicted motion over
         ``dt_frames`` (the opening from the fingers' future Gaussians,
         :func:`gafmodel.init_action.predicted_opening`). Hold still, keeping the opening, where the
-        gripper is not seen: fewer than 3 Gaussians of non-zero opacity on its mesh's pixels (the
-        minimum of :func:`~gafmodel.init_action.init_action`). ``gripper``: the mesh at the current pose
-        in these views, when :meth:`_gaussians` already rendered it."""
+        gripper is not seen: fewer than :data:`~gafmodel.init_action.MIN_GRIPPER_GAUSSIANS` Gaussians of
+        non-zero opacity on its mesh's pixels, as :func:`~gafmodel.init_action.init_action` counts them.
+        ``gripper``: the mesh at the current pose in these views, when :meth:`_gaussians` already rendered
+        it."""
         B = K.shape[0]
         r = gripper
         if r is None:
@@ -425,8 +426,7 @@ class GafPolicy(PreTrainedPolicy):
         steps = self.config.dt_frames
         out = T_world_from_ee[:, None].expand(B, steps, 4, 4).clone()
         open_end = opening.clone()
-        # Counted as init_action counts them: pixels on the mesh whose Gaussians have some opacity.
-        seen = gripper_gaussians(g, mask).count() >= 3
+        seen = gripper_gaussians(g, mask).count() >= MIN_GRIPPER_GAUSSIANS
         if bool(seen.any()):
             idx = seen.nonzero()[:, 0]
             T_world_from_cam0 = invert_transform(T[:, 0])
@@ -438,7 +438,8 @@ class GafPolicy(PreTrainedPolicy):
             ).to(open_end.dtype)
         if not bool(seen.all()):
             log.warning(
-                "GAF init action: gripper not seen (under 3 Gaussians on it) for %d of %d samples; holding pose",
+                "GAF init action: gripper not seen (under %d Gaussians on it) for %d of %d samples; holding pose",
+                MIN_GRIPPER_GAUSSIANS,
                 int((~seen).sum()),
                 B,
             )
