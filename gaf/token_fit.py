@@ -167,6 +167,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    for out in (args.out, args.json):  # made before the fit, not found missing after it
+        if out:
+            Path(out).parent.mkdir(parents=True, exist_ok=True)
     from gafdata.pairs import FramePairs
 
     config, state = load_world_model(Path(args.checkpoint))

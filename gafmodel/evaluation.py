@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from gafmodel import geometry as geo
+from gafmodel.chunk_metrics import cluster_bootstrap_mean
 from gafmodel.init_action import init_action
 from gafmodel.metrics import image_metrics, mean_metrics, psnr
 from gafmodel.motion_supervision import pair_gripper_targets
@@ -81,7 +82,10 @@ def evaluate_pairs(
         static, _, _ = g.render(batch.K_targets[:, 1], T, H, W, background=WHITE)
         static = static.permute(0, 1, 4, 2, 3).clamp(0, 1)
         row["psnr_future_static"] = float(psnr(static, batch.targets[:, 1]).mean())
-        grip = pair_gripper_targets(batch) if batch.state is not None else None
+        grip = pair_gripper_targets(batch, current_masks=True) if batch.state is not None else None
+        if grip is not None and grip.current_masks is not None and int(grip.current_masks.sum()) > 0:
+            # Gripper region at t: whether the gripper is reconstructed at all in the target views.
+            row["psnr_now_gripper"] = masked_psnr(rendered[:, 0], batch.targets[:, 0], grip.current_masks)
         if grip is not None and grip.future_masks is not None and int(grip.future_masks.sum()) > 0:
             # Gripper region at t + dt (mesh at the recorded pose): where motion shows, if anywhere.
             row["psnr_future_gripper"] = masked_psnr(rendered[:, 1], batch.targets[:, 1], grip.future_masks)
@@ -176,14 +180,15 @@ def evaluate_model(
 
     The inputs are ``input_cameras`` at t; the targets every other camera of the dataset at t and t + Δt.
     Returns ``{"current_psnr", "current_ssim", "current_lpips", "future_psnr", ..., "future_psnr_static",
-    "future_psnr_gripper", "future_psnr_gripper_static", "init_action_mm", "hold_still_mm", "pairs"}``
+    "current_psnr_gripper", "future_psnr_gripper", "future_psnr_gripper_static", "init_action_mm",
+    "hold_still_mm", "pairs"}``
     (LPIPS None when the VGG weights are not on disk; the gripper and init-action figures None where the
-    pairs have no end-effector state).
+    pairs have no end-effector state), and ``gripper_gain`` (:func:`gripper_gain`, None without them).
     """
     from gafmodel.losses import load_lpips
 
     samples = [pairs[i] for i in pair_subset(len(pairs), max_pairs)]
-    mean, _, _ = evaluate_pairs(
+    mean, rows, _ = evaluate_pairs(
         model, samples, pairs.cameras, load_lpips() if lpips else None, input_cameras=input_cameras
     )
     out: dict[str, Any] = {"pairs": len(samples)}
@@ -193,11 +198,38 @@ def evaluate_model(
     out["future_psnr_static"] = mean.get("psnr_future_static")
     # Where the motion shows (the gripper's mesh at t + dt; None without state and masks), and the init
     # action's end-effector error at t + dt against holding still (mm, None without gripper pixels).
+    out["current_psnr_gripper"] = mean.get("psnr_now_gripper")
     out["future_psnr_gripper"] = mean.get("psnr_future_gripper")
     out["future_psnr_gripper_static"] = mean.get("psnr_future_gripper_static")
     out["init_action_mm"] = mean.get("init_action_trans_mm")
     out["hold_still_mm"] = mean.get("ee_motion_mm")
+    out["gripper_gain"] = gripper_gain(rows)
     return out
+
+
+def gripper_gain(rows: Sequence[dict[str, Any]], n_boot: int = 10_000, seed: int = 0) -> dict[str, Any] | None:
+    """The gripper region's PSNR at t + dt, render minus static copy (dB), paired over :func:`evaluate_pairs`'
+    ``rows``: ``{"mean", "ci95_pairs", "ci95_episodes", "episodes", "below_zero", "n"}``, or None when no
+    row has the region.
+
+    ``ci95_pairs`` resamples pairs, ``ci95_episodes`` whole episodes (pairs of one episode are
+    correlated; with few held-out episodes that interval is rough, with one it is a point);
+    ``episodes`` maps each episode to its mean gain, ``below_zero`` counts pairs with a negative gain.
+    """
+    keys = ("psnr_future_gripper", "psnr_future_gripper_static")
+    ok = [r for r in rows if all(r.get(k) is not None for k in keys)]
+    if not ok:
+        return None
+    gains = [r["psnr_future_gripper"] - r["psnr_future_gripper_static"] for r in ok]
+    episodes = [r["episode"] for r in ok]
+    mean, lo_p, hi_p = cluster_bootstrap_mean(gains, list(range(len(gains))), n_boot, seed)
+    _, lo_e, hi_e = cluster_bootstrap_mean(gains, episodes, n_boot, seed)
+    per_ep = {str(e): float(np.mean([g for g, x in zip(gains, episodes, strict=True) if x == e]))
+              for e in sorted(set(episodes))}  # fmt: skip
+    return {
+        "mean": mean, "ci95_pairs": [lo_p, hi_p], "ci95_episodes": [lo_e, hi_e], "episodes": per_ep,
+        "below_zero": int(sum(g < 0 for g in gains)), "n": len(gains),
+    }  # fmt: skip
 
 
 @torch.no_grad()

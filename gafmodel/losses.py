@@ -11,9 +11,9 @@ from scratch. LPIPS needs torchvision's ImageNet VGG16 weights in the local torc
 downloaded. Without them :func:`load_lpips` warns once and the loss is MSE only.
 
 Motion supervision (not in the paper; all weights 0 by default, i.e. the paper's loss): the gripper
-flow, gripper depth and gripper-masked future terms of :mod:`gafmodel.motion_supervision`, added with
-``gripper_flow_weight``, ``gripper_depth_weight`` and ``gripper_future_weight`` when a
-:class:`~gafmodel.motion_supervision.GripperTargets` is passed.
+flow, gripper depth and gripper-masked future and current terms of :mod:`gafmodel.motion_supervision`,
+added with ``gripper_flow_weight``, ``gripper_depth_weight``, ``gripper_future_weight`` and
+``gripper_now_weight`` when a :class:`~gafmodel.motion_supervision.GripperTargets` is passed.
 """
 
 from __future__ import annotations
@@ -128,7 +128,8 @@ class GafLoss(nn.Module):
     Time axis: t, t + dt. Returns ``loss`` (to backpropagate) and its parts ``mse_now`` (with a
     ``pyramid``: the sum over its levels),
     ``mse_future``, ``lpips_now``, ``lpips_future`` (absent without LPIPS) and ``far``, detached; with
-    gripper targets also ``gripper_flow`` (m), ``gripper_depth`` (m) and ``gripper_future`` (MSE), each
+    gripper targets also ``gripper_flow`` (m), ``gripper_depth`` (m), ``gripper_future`` and
+    ``gripper_now`` (MSE), each
     computed (and reported) only when its weight is positive.
 
     Args:
@@ -138,8 +139,8 @@ class GafLoss(nn.Module):
         future_weight: weight of the t + dt terms (paper 1).
         pyramid: box-filter sizes (px) at which the MSE is taken and summed; ``(1,)`` is the plain MSE
             (paper). Every size must divide the image size.
-        gripper_flow_weight, gripper_depth_weight, gripper_future_weight: weights of the motion
-            supervision terms (see the module docstring); 0 leaves the paper's loss.
+        gripper_flow_weight, gripper_depth_weight, gripper_future_weight, gripper_now_weight: weights of
+            the motion supervision terms (see the module docstring); 0 leaves the paper's loss.
         gripper_token_weight, gripper_mask_weight: weights of the gripper token's terms
             (:func:`gafmodel.motion_supervision.gripper_token_losses`); used only when :meth:`forward` gets
             Gaussians with a ``gripper_motion``.
@@ -155,6 +156,7 @@ class GafLoss(nn.Module):
         gripper_flow_weight: float = 0.0,
         gripper_depth_weight: float = 0.0,
         gripper_future_weight: float = 0.0,
+        gripper_now_weight: float = 0.0,
         gripper_token_weight: float = 0.0,
         gripper_mask_weight: float = 0.0,
     ) -> None:
@@ -174,6 +176,7 @@ class GafLoss(nn.Module):
             "gripper_flow": float(gripper_flow_weight),
             "gripper_depth": float(gripper_depth_weight),
             "gripper_future": float(gripper_future_weight),
+            "gripper_now": float(gripper_now_weight),
             "gripper_token": float(gripper_token_weight),
             "gripper_mask": float(gripper_mask_weight),
         }
@@ -233,6 +236,10 @@ class GafLoss(nn.Module):
                 if gripper.future_masks is None:
                     raise ValueError("gripper_future_weight > 0 needs GripperTargets.future_masks")
                 terms["gripper_future"] = masked_mse(rendered[:, 1], targets[:, 1], gripper.future_masks)
+            if self.gripper_weights["gripper_now"] > 0:
+                if gripper.current_masks is None:
+                    raise ValueError("gripper_now_weight > 0 needs GripperTargets.current_masks")
+                terms["gripper_now"] = masked_mse(rendered[:, 0], targets[:, 0], gripper.current_masks)
             token = gaussians is not None and gaussians.gripper_motion is not None
             if token and (self.gripper_weights["gripper_token"] > 0 or self.gripper_weights["gripper_mask"] > 0):
                 assert gaussians is not None and gaussians.gripper_motion is not None

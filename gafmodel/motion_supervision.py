@@ -23,6 +23,10 @@ gripper's rigid motion over dt in that frame.
   painted onto the table behind it.
 - **gripper future** (:func:`masked_mse`): the future MSE again, over the gripper's pixels at t + dt
   in the target views only (mesh rendered at the t + dt pose).
+- **gripper now** (:func:`masked_mse`): the current MSE again, over the gripper's pixels at t in the
+  target views (mesh rendered at the t pose): the gripper is a few per cent of every image, so the
+  plain MSE lets a blurred table stand in for it, and a gripper not rendered at t cannot be seen to
+  move at t + dt.
 - With a gripper token (:mod:`gafmodel.gripper_motion`), :func:`gripper_token_losses`: **gripper
   token**, the error of its motion at the end-effector origin (L1, m) plus its rotation error (rad)
   plus its opening-change error; **gripper mask**, the binary cross-entropy of the per-Gaussian gripper
@@ -56,6 +60,7 @@ class GripperTargets:
         part: ``(B, N)`` int64 part id of each Gaussian's pixel (0 none, 1 hand, 2 left, 3 right finger).
         finger_shift: ``(B, N, 3)`` each finger Gaussian's own stroke over dt in cam0 (m; 0 elsewhere).
         future_masks: ``(B, M, H', W')`` bool, the gripper's pixels in the target views at t + dt, or None.
+        current_masks: ``(B, M, H', W')`` bool, the gripper's pixels in the target views at t, or None.
         ee_origin: ``(B, 3)`` the end-effector origin at t in cam0 (m).
         opening_change: ``(B,)`` opening(t + dt) - opening(t).
     """
@@ -66,6 +71,7 @@ class GripperTargets:
     part: Tensor
     finger_shift: Tensor
     future_masks: Tensor | None = None
+    current_masks: Tensor | None = None
     ee_origin: Tensor | None = None
     opening_change: Tensor | None = None
 
@@ -99,6 +105,8 @@ def gripper_targets(
     T_cam_from_world_future_targets: Tensor | None = None,
     target_size: tuple[int, int] | None = None,
     mesh: str = "collision",
+    K_current_targets: Tensor | None = None,
+    T_cam_from_world_current_targets: Tensor | None = None,
 ) -> GripperTargets:
     """Targets of the gripper terms from the calibration and the states at t and t + dt.
 
@@ -109,6 +117,8 @@ def gripper_targets(
         K_future_targets, T_cam_from_world_future_targets: ``(B, M, 3, 3)``, ``(B, M, 4, 4)`` the target
             views at t + dt, for ``future_masks`` (rendered at ``target_size = (H', W')``); None skips them.
         mesh: gripper mesh (``collision`` or ``visual``).
+        K_current_targets, T_cam_from_world_current_targets: the same of the target views at t, for
+            ``current_masks``; None skips them.
     """
     if state.dim() != 3 or state.shape[1] != 2 or state.shape[2] < 8:
         raise ValueError(f"state must be (B, 2, 8) at t and t + dt, got {tuple(state.shape)}")
@@ -129,14 +139,19 @@ def gripper_targets(
     y_future_c0 = (T_c_w[:, 0] @ T_w_ee[:, 1])[:, :3, 1]  # (B, 3) the future EE y axis in cam0
     side = (part == PART_LEFT).float() - (part == PART_RIGHT).float()  # (B, N)
     finger_shift = side[..., None] * (stroke[:, None, None] * y_future_c0[:, None, :])
-    future = None
-    if K_future_targets is not None and T_cam_from_world_future_targets is not None:
-        Hf, Wf = target_size if target_size is not None else (height, width)
-        T_t_ee = T_cam_from_world_future_targets.float() @ T_w_ee[:, 1, None]
+    Hf, Wf = target_size if target_size is not None else (height, width)
+
+    def target_masks(K: Tensor | None, T_cam_from_world: Tensor | None, when: int) -> Tensor | None:
+        if K is None or T_cam_from_world is None:
+            return None
         with torch.no_grad():
-            future = render_gripper(T_t_ee, K_future_targets.float(), Wf, Hf, opening[:, 1], mesh).mask
+            T_t_ee = T_cam_from_world.float() @ T_w_ee[:, when, None]
+            return render_gripper(T_t_ee, K.float(), Wf, Hf, opening[:, when], mesh).mask
+
     return GripperTargets(
-        mask=mask, points=points, T_motion=T_motion, part=part, finger_shift=finger_shift, future_masks=future,
+        mask=mask, points=points, T_motion=T_motion, part=part, finger_shift=finger_shift,
+        future_masks=target_masks(K_future_targets, T_cam_from_world_future_targets, 1),
+        current_masks=target_masks(K_current_targets, T_cam_from_world_current_targets, 0),
         ee_origin=T_c0_ee[:, :3, 3], opening_change=opening[:, 1] - opening[:, 0],
     )  # fmt: skip
 
@@ -195,9 +210,11 @@ def gripper_token_losses(
     }
 
 
-def pair_gripper_targets(batch: PairBatch, future_masks: bool = True, mesh: str = "collision") -> GripperTargets:
+def pair_gripper_targets(
+    batch: PairBatch, future_masks: bool = True, mesh: str = "collision", current_masks: bool = False
+) -> GripperTargets:
     """:func:`gripper_targets` for a :class:`~gafmodel.world_model.PairBatch` (needs ``batch.state``);
-    ``future_masks`` at the targets' resolution."""
+    ``future_masks`` and ``current_masks`` (the target views at t + dt and at t) at the targets' resolution."""
     if batch.state is None:
         raise ValueError("gripper supervision needs the end-effector state at t and t + dt (sample 'state')")
     H, W = batch.inputs.shape[-2:]
@@ -211,4 +228,6 @@ def pair_gripper_targets(batch: PairBatch, future_masks: bool = True, mesh: str 
         batch.T_cam_from_world_targets[:, 1] if future_masks else None,
         tuple(batch.targets.shape[-2:]),  # type: ignore[arg-type]
         mesh,
+        batch.K_targets[:, 0] if current_masks else None,
+        batch.T_cam_from_world_targets[:, 0] if current_masks else None,
     )

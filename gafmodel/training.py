@@ -52,8 +52,9 @@ class WorldModelLossConfig:
         lpips_weight: LPIPS (VGG) weight (paper 0.05; skipped when the weights are not on disk).
         pyramid: box sizes (px) at which the MSE is summed; ``(1,)`` is the paper's plain MSE.
         motion_supervision: whether the gripper terms below are on (all 0 otherwise: the paper's loss).
-        gripper_flow, gripper_depth, gripper_future: weights of the motion supervision
-            (:mod:`gafmodel.motion_supervision`: gripper flow and depth L1 in m, gripper-masked future MSE).
+        gripper_flow, gripper_depth, gripper_future, gripper_now: weights of the motion supervision
+            (:mod:`gafmodel.motion_supervision`: gripper flow and depth L1 in m, gripper-masked future and
+            current MSE).
         gripper_token, gripper_mask: weights of the gripper token's terms (:mod:`gafmodel.gripper_motion`).
     """
 
@@ -64,6 +65,7 @@ class WorldModelLossConfig:
     gripper_flow: float = 1.0
     gripper_depth: float = 0.1
     gripper_future: float = 1.0
+    gripper_now: float = 0.0
     gripper_token: float = 1.0
     gripper_mask: float = 0.1
 
@@ -74,6 +76,7 @@ class WorldModelLossConfig:
             "gripper_flow_weight": self.gripper_flow,
             "gripper_depth_weight": self.gripper_depth,
             "gripper_future_weight": self.gripper_future,
+            "gripper_now_weight": self.gripper_now,
             "gripper_token_weight": self.gripper_token,
             "gripper_mask_weight": self.gripper_mask,
         }
@@ -206,7 +209,10 @@ def pair_loss(
     from the states at t and t + dt (gripper ``mesh``), none where ``future_ok (B,)`` is False."""
     gripper = None
     if loss_fn.uses_gripper:
-        gripper = pair_gripper_targets(batch, future_masks=loss_fn.gripper_weights["gripper_future"] > 0, mesh=mesh)
+        w = loss_fn.gripper_weights
+        gripper = pair_gripper_targets(
+            batch, future_masks=w["gripper_future"] > 0, mesh=mesh, current_masks=w["gripper_now"] > 0
+        )
         if future_ok is not None:  # a padded future (past the episode's end) carries no motion to learn
             gripper.mask &= future_ok[:, None]
             if gripper.future_masks is not None:
@@ -360,7 +366,7 @@ def collate(samples: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tenso
     }
 
 
-_LOSS_TERMS = ("gripper_flow", "gripper_depth", "gripper_future", "gripper_token", "gripper_mask")
+_LOSS_TERMS = ("gripper_flow", "gripper_depth", "gripper_future", "gripper_now", "gripper_token", "gripper_mask")
 
 
 def train_on_pairs(

@@ -10,7 +10,8 @@ the dataset's extrinsics. Reported per held-out pair and averaged: PSNR, SSIM (s
 compatible), LPIPS (only when the VGG16 weights are on disk) for current and future views; the
 "static" future baseline (current Gaussians rendered at t + dt, i.e. a zero motion head); and the init
 action's error against the recorded end-effector motion (gripper masks of the input views, weighted
-Kabsch). ``--checkpoint`` evaluates a saved model without training. Writes ``--out/metrics.json`` and
+Kabsch). ``--checkpoint`` evaluates a saved model (or a GAF policy checkpoint folder) without training,
+on the last ``--val-episodes`` episodes, which may be all of them. Writes ``--out/metrics.json`` and
 ``--out/model.pt``; ``--save-policy DIR`` also writes the model as a world-model-stage GAF policy
 checkpoint (``config.json``, ``model.safetensors`` and LeRobot's processor files), for
 ``lerobot-train --policy.stage=refiner --policy.world_model_path=DIR``, ``lerobot-eval --policy.path=DIR``
@@ -32,8 +33,7 @@ import torch
 
 from gaf.training_options import add_loss_arguments, add_start_arguments, loss_config, start_plane_height
 from gafdata.profile import CALIBRATION_KEY
-from gafmodel.config import GafModelConfig
-from gafmodel.evaluation import as_float, evaluate_pairs, save_picture
+from gafmodel.evaluation import as_float, evaluate_pairs, gripper_gain, save_picture
 from gafmodel.losses import load_lpips
 from gafmodel.training import cache_pairs, make_model, split_by_episode, train_on_pairs
 from gafmodel.world_model import DEFAULT_INPUT_CAMERAS, GaussianActionField, split_pair
@@ -106,7 +106,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--preset", default="tiny", choices=["tiny", "base", "large"])
     ap.add_argument("--time-budget", type=float, default=None, help="stop training after this many seconds")
     ap.add_argument("--max-val-pairs", type=int, default=None, help="evaluate at most this many held-out pairs")
-    ap.add_argument("--checkpoint", default=None, help="evaluate this saved model instead of training")
+    ap.add_argument(
+        "--checkpoint", default=None,
+        help="evaluate this saved model instead of training: a model.pt of this script or a GAF policy "
+        "checkpoint folder (lerobot-train's pretrained_model, gaf.token_fit --into-policy's output)",
+    )  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--save-policy", default=None, help="also write a world-model-stage GAF policy checkpoint here")
     ap.add_argument("--out", default="eval_out")
@@ -121,8 +125,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     missing = [c for c in DEFAULT_INPUT_CAMERAS if c not in names]
     if missing:
         raise SystemExit(f"{args.dataset}: lacks input cameras {missing} (has {names})")
-    try:
-        train_idx, val_idx = split_by_episode(pairs, args.val_episodes)
+    try:  # a saved model trains on nothing: every episode may be held out
+        train_idx, val_idx = split_by_episode(pairs, args.val_episodes, held_out_only=bool(args.checkpoint))
     except ValueError as e:
         raise SystemExit(f"{args.dataset}: {e}") from None
     if args.max_val_pairs is not None and len(val_idx) > args.max_val_pairs:
@@ -134,9 +138,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     torch.manual_seed(args.seed)
     curve: list[dict[str, float]] = []
     if args.checkpoint:
-        ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=True)
-        model = GaussianActionField(GafModelConfig.from_dict(ckpt["config"]))
-        model.load_state_dict(ckpt["state_dict"])
+        from gaf.token_fit import load_world_model
+
+        config, state = load_world_model(Path(args.checkpoint))
+        model = GaussianActionField(config)
+        model.load_state_dict(state)
     else:
         t0 = time.perf_counter()
         train_samples = cache_pairs(pairs, train_idx)
@@ -180,7 +186,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
           f"future {f('ssim_future', '{:.3f}')}; LPIPS now {f('lpips_now', '{:.3f}')}, "
           f"future {f('lpips_future', '{:.3f}')}")  # fmt: skip
     print(f"gripper region at t+dt: PSNR {f('psnr_future_gripper')} dB against "
-          f"{f('psnr_future_gripper_static')} dB for the static copy")  # fmt: skip
+          f"{f('psnr_future_gripper_static')} dB for the static copy; at t {f('psnr_now_gripper')} dB")  # fmt: skip
+    gain = gripper_gain(rows)
+    if gain is not None:
+        (lo, hi), (elo, ehi) = gain["ci95_pairs"], gain["ci95_episodes"]
+        print(f"gripper region, render - static copy (paired): {gain['mean']:+.2f} dB (95 % bootstrap CI over "
+              f"pairs {lo:+.2f} to {hi:+.2f}, over episodes {elo:+.2f} to {ehi:+.2f}; n={gain['n']} pairs, "
+              f"{gain['below_zero']} below 0)")  # fmt: skip
+        result["gripper_gain"] = gain
     print(
         f"init action vs recorded EE motion: {f('init_action_trans_mm', '{:.1f}')} mm, "
         f"{f('init_action_rot_deg', '{:.2f}')} deg; hold still {f('ee_motion_mm', '{:.1f}')} mm, "

@@ -255,17 +255,24 @@ def _recon_lines(rec: dict[str, Any], figdir: Path, report_dir: Path) -> list[st
         f"Pairs evaluated per task: {n}. LPIPS is – when the VGG weights are not in the local torch cache.",
         "",
         "The same pairs at t + dt against the static copy (the Gaussians at t rendered into the future views),",
-        "in the gripper's region (its mesh at the recorded pose), and the init action's end-effector error:",
+        "in the gripper's region (its mesh at the recorded pose; at t, whether the gripper is reconstructed at",
+        "all), the paired gain there with its 95 % bootstrap interval over pairs, and the init action's",
+        "end-effector error:",
         "",
-        "| task | future PSNR | static copy | gripper region | static copy there | init action (mm) "
-        "| hold still (mm) |",
-        "|---|---|---|---|---|---|---|",
+        "| task | future PSNR | static copy | gripper region at t | at t + dt | static copy there "
+        "| gain (95 % CI) | init action (mm) | hold still (mm) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for task, m in rec.items():
+        gain = m.get("gripper_gain")
+        shown = "–" if not gain else (
+            f"{gain['mean']:+.2f} ({gain['ci95_pairs'][0]:+.2f} to {gain['ci95_pairs'][1]:+.2f}, n {gain['n']})"
+        )
         lines.append(
             f"| {task} | {_fmt(m.get('future_psnr'), 2)} | {_fmt(m.get('future_psnr_static'), 2)} | "
+            f"{_fmt(m.get('current_psnr_gripper'), 2)} | "
             f"{_fmt(m.get('future_psnr_gripper'), 2)} | {_fmt(m.get('future_psnr_gripper_static'), 2)} | "
-            f"{_fmt(m.get('init_action_mm'))} | {_fmt(m.get('hold_still_mm'))} |"
+            f"{shown} | {_fmt(m.get('init_action_mm'))} | {_fmt(m.get('hold_still_mm'))} |"
         )
     lines.append("")
     shown = [t for t in rec if (figdir / f"renders_{t}").is_dir()]

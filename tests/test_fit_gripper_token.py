@@ -213,3 +213,13 @@ def test_a_lerobot_train_checkpoint_folder_is_fitted_like_a_model_file(tmp_path)
     assert fitted["config"] == wm.gaf.config.to_dict()
     with pytest.raises(SystemExit, match="no such file"):
         fit_gripper_token.main([*args[:1], str(tmp_path / "missing.pt"), *args[2:]])
+
+
+def test_the_fit_writes_into_folders_that_do_not_exist_yet(tmp_path: Path) -> None:
+    data = _dataset(tmp_path / "ds", episodes=2, length=10)
+    _, ckpt = _checkpoint(tmp_path)
+    out, js = tmp_path / "new" / "token" / "model.pt", tmp_path / "other" / "fit.json"
+    args = ["--checkpoint", str(ckpt), "--dataset", str(data), "--val-episodes", "1", "--steps", "2",
+            "--out", str(out), "--json", str(js)]  # fmt: skip
+    fit_gripper_token.main(args)
+    assert out.is_file() and js.is_file()

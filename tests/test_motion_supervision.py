@@ -149,3 +149,37 @@ def test_gaf_loss_adds_the_gripper_terms_only_when_asked() -> None:
     assert float(out["loss"]) == pytest.approx(float(base["loss"]) + 0.03 + 0.0 + 2 * expected_future, rel=1e-4)
     with pytest.raises(ValueError, match=">= 0"):
         GafLoss(lpips=None, gripper_flow_weight=-1.0)
+
+
+def test_current_masks_are_the_gripper_at_t_in_the_target_views() -> None:
+    K, T, state = scene()
+    # Targets: the input rig itself, at t and at t + dt, so the masks at t are the input masks.
+    tg = gripper_targets(K, T, state, SIZE, SIZE, K, T, (SIZE, SIZE), K_current_targets=K,
+                         T_cam_from_world_current_targets=T)  # fmt: skip
+    assert tg.current_masks is not None and tg.future_masks is not None
+    assert torch.equal(tg.current_masks.reshape(1, -1), tg.mask)
+    assert not torch.equal(tg.current_masks, tg.future_masks)  # the gripper moved 6 cm
+    assert gripper_targets(K, T, state, SIZE, SIZE).current_masks is None
+
+
+def test_gripper_now_term_is_the_current_mse_over_the_gripper_at_t() -> None:
+    K, T, state = scene()
+    g, tg = exact_gaussians(K, T, state)
+    rendered = torch.rand(1, 2, 1, 3, SIZE, SIZE, requires_grad=True)
+    targets = torch.rand(1, 2, 1, 3, SIZE, SIZE)
+    now = torch.zeros(1, 1, SIZE, SIZE, dtype=torch.bool)
+    now[..., 10:20, 30:40] = True
+    loss = GafLoss(lpips=None, gripper_now_weight=3.0)
+    with pytest.raises(ValueError, match="current_masks"):
+        loss(rendered, targets, g.means, g.delta_means, tg)
+    tg.current_masks = now
+    out = loss(rendered, targets, g.means, g.delta_means, tg)
+    manual = float(((rendered[:, 0, :, :, 10:20, 30:40] - targets[:, 0, :, :, 10:20, 30:40]) ** 2).mean().detach())
+    assert float(out["gripper_now"]) == pytest.approx(manual, rel=1e-5)
+    base = GafLoss(lpips=None)(rendered, targets, g.means)
+    assert float(out["loss"].detach()) == pytest.approx(float(base["loss"].detach()) + 3 * manual, rel=1e-5)
+    # Its gradient reaches only the current render, only inside the mask (beyond the plain MSE's).
+    (out["loss"] - base["loss"]).backward()
+    grad = rendered.grad.abs().sum((0, 2, 3))  # (2, H, W)
+    assert float(grad[1].max()) == 0.0 and float(grad[0][~now[0, 0]].max()) == 0.0
+    assert float(grad[0][now[0, 0]].min()) > 0

@@ -55,8 +55,10 @@ def test_reproduce_smoke(tmp_path):
     assert "## Gripper token fit" in text and "| push_button | " in text  # the token fits ran and are shown
     assert set(report["multitask"]) == {"push_button", "close_laptop"}
     recon = report["recon"]["push_button"]
-    assert recon["current_psnr"] > 0 and recon["future_psnr_gripper"] > 0 and recon["hold_still_mm"] > 0
-    assert "| task | future PSNR | static copy | gripper region |" in text
+    assert recon["current_psnr"] > 0 and recon["current_psnr_gripper"] > 0
+    assert recon["future_psnr_gripper"] > 0 and recon["hold_still_mm"] > 0
+    assert "| task | future PSNR | static copy | gripper region at t | at t + dt |" in text
+    assert recon["gripper_gain"]["n"] > 0 and len(recon["gripper_gain"]["ci95_pairs"]) == 2
     assert {c["method"] for c in report["spatial"]["cells"]} == {"gaf", "diffusion"}
     assert (results.parent / "results" / "spatial.png").is_file()
     assert "--policy.down_dims=[128,256,512]" in text  # the cuts reached the run

@@ -106,8 +106,8 @@ class GafConfig(PreTrainedConfig):
         motion_supervision: add the gripper terms of ``gafmodel.motion_supervision`` to the world-model
             loss (not in the paper, which is ``false``): they use the recorded end-effector states at t and
             t + dt, the calibration and the gripper mesh, and teach the motion head the gripper's motion.
-        loss_gripper_flow, loss_gripper_depth, loss_gripper_future: their weights (flow and depth are L1
-            in m, future an MSE over the gripper's pixels at t + dt).
+        loss_gripper_flow, loss_gripper_depth, loss_gripper_future, loss_gripper_now: their weights (flow
+            and depth are L1 in m, future and now an MSE over the gripper's pixels at t + dt and at t).
         gripper_token: the world model's gripper token (``gafmodel.gripper_motion``, not in the paper):
             ``off`` (every motion from the dense head, the paper), ``images`` or ``images+state`` (one
             rigid motion of the gripper over dt, from the decoder tokens and, with ``+state``, the
@@ -164,6 +164,7 @@ class GafConfig(PreTrainedConfig):
     loss_gripper_flow: float = _LOSS.gripper_flow
     loss_gripper_depth: float = _LOSS.gripper_depth
     loss_gripper_future: float = _LOSS.gripper_future
+    loss_gripper_now: float = _LOSS.gripper_now
     gripper_token: str = _WORLD_MODEL.gripper_token
     token_cameras: list[str] = field(default_factory=list)
     loss_gripper_token: float = _LOSS.gripper_token
@@ -263,6 +264,7 @@ class GafConfig(PreTrainedConfig):
             lpips_weight=self.lpips_weight, pyramid=tuple(int(s) for s in self.loss_pyramid),
             motion_supervision=self.motion_supervision, gripper_flow=self.loss_gripper_flow,
             gripper_depth=self.loss_gripper_depth, gripper_future=self.loss_gripper_future,
+            gripper_now=self.loss_gripper_now,
             gripper_token=self.loss_gripper_token, gripper_mask=self.loss_gripper_mask,
         )  # fmt: skip
 

@@ -1,0 +1,58 @@
+"""scripts/eval_world_model.py on a saved world model: a GAF policy checkpoint folder is evaluated on a
+dataset that is held out whole, and the gripper region's paired gain is written with its interval."""
+
+from __future__ import annotations
+
+import json
+import runpy
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from lerobot_policy_gaf import GafPolicy
+from test_policy_gaf import _config
+
+REPO = Path(__file__).resolve().parents[1]
+_script = runpy.run_path(str(REPO / "scripts" / "eval_world_model.py"), run_name="gaf_eval_world_model")
+SIZE = 32
+
+
+def _dataset(out: Path, episodes: int = 2, length: int = 10) -> Path:
+    """Two input cameras and one target camera looking down at the end effector, which moves along x."""
+    from gafdata.geometry import intrinsics, make_transform
+    from gafdata.writer import CameraSpec, FramePairWriter
+
+    names = ("front_left", "front_right", "novel_0")
+    cams = [CameraSpec(n, "static", SIZE, SIZE) for n in names]
+    rng = np.random.default_rng(0)
+    down = np.diag([1.0, -1.0, -1.0])  # camera z along world -z
+    with FramePairWriter.create(out, fps=10, cameras=cams, source={"kind": "test"}, masks=False) as w:
+        for _ in range(episodes):
+            for f in range(length):
+                images = {c.name: rng.integers(0, 255, (SIZE, SIZE, 3), dtype=np.uint8) for c in cams}
+                K = {c.name: intrinsics(30.0, 30.0, SIZE / 2 - 0.5, SIZE / 2 - 0.5) for c in cams}
+                T = {c.name: np.linalg.inv(make_transform(down, [0.4 + 0.05 * i, 0.0, 0.8]))
+                     for i, c in enumerate(cams)}  # fmt: skip
+                state = np.array([0.4 + 0.01 * f, 0.0, 0.3, 1.0, 0.0, 0.0, 0.0, 1.0])
+                w.add_frame(task="t", images=images, K=K, T_cam_from_world=T, state=state, action=state.copy())
+            w.save_episode()
+    return out
+
+
+def test_a_policy_checkpoint_is_evaluated_on_a_dataset_held_out_whole(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    wm = GafPolicy(_config(stage="world_model"))
+    wm.save_pretrained(tmp_path / "wm")
+    data = _dataset(tmp_path / "ds")
+    out = tmp_path / "eval"
+    result = _script["main"](["--checkpoint", str(tmp_path / "wm"), "--dataset", str(data), "--val-episodes", "2",
+                              "--lpips-weight", "0", "--threads", "1", "--out", str(out)])  # fmt: skip
+    assert result["train_pairs"] == 0 and result["val_pairs"] > 0
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["mean"]["psnr_now"] > 0 and len(saved["pairs"]) == result["val_pairs"]
+    gain = saved["gripper_gain"]  # the gripper's mesh is in the target view at t + dt
+    assert 0 < gain["n"] <= result["val_pairs"] and gain["ci95_pairs"][0] <= gain["mean"] <= gain["ci95_pairs"][1]
+    assert set(gain["episodes"]) == {"0", "1"}
