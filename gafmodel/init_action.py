@@ -214,11 +214,12 @@ def init_action(
     """
     pts = gripper_gaussians(gaussians, gripper_mask)
     counts = pts.count()
-    if (counts < max(min_points, MIN_GRIPPER_GAUSSIANS)).any():
-        bad = int(torch.nonzero(counts < max(min_points, MIN_GRIPPER_GAUSSIANS))[0, 0])
+    need = max(min_points, MIN_GRIPPER_GAUSSIANS)
+    if (counts < need).any():
+        bad = int(torch.nonzero(counts < need)[0, 0])
         raise ValueError(
             f"batch element {bad}: only {int(counts[bad])} gripper Gaussians in the mask; "
-            f"the init action needs at least {max(min_points, MIN_GRIPPER_GAUSSIANS)} (is the gripper in view?)"
+            f"the init action needs at least {need} (is the gripper in view?)"
         )
     T_wc = T_world_from_cam0.to(torch.float64)
     now_w = transform_points(T_wc, pts.now.detach().double())
