@@ -54,6 +54,11 @@ def add_loss_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--gripper-future", type=float, default=u, help=f"gripper-masked future MSE weight (default {u})")
     n = _DEFAULT.gripper_now
     ap.add_argument("--gripper-now", type=float, default=n, help=f"gripper-masked current MSE weight (default {n})")
+    r = _DEFAULT.robot_now
+    ap.add_argument(
+        "--robot-now", type=float, default=r,
+        help=f"robot-masked current MSE weight (needs a dataset with robot masks; default {r})",
+    )  # fmt: skip
     ap.add_argument("--paper-loss", action="store_true", help="no motion supervision: the paper's loss only")
     tw, mw = _DEFAULT.gripper_token, _DEFAULT.gripper_mask
     ap.add_argument(
@@ -72,7 +77,7 @@ def loss_config(args: argparse.Namespace, motion_supervision: bool = True) -> Wo
         lpips_weight=args.lpips_weight, pyramid=tuple(args.pyramid),
         motion_supervision=motion_supervision and not args.paper_loss,
         gripper_flow=args.gripper_flow, gripper_depth=args.gripper_depth, gripper_future=args.gripper_future,
-        gripper_now=args.gripper_now,
+        gripper_now=args.gripper_now, robot_now=args.robot_now,
         gripper_token=args.gripper_token_weight, gripper_mask=args.gripper_mask_weight,
     )  # fmt: skip
 

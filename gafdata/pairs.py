@@ -28,6 +28,8 @@ class FramePairs(torch.utils.data.Dataset):
     - ``state``: float32 ``(2, 8)``: end-effector pose (m, world; quaternion x, y, z, w) and gripper.
     - ``action``: float32 ``(A, 8)``: the commands of frames t .. t + A - 1 (A = ``action_chunk``).
     - ``masks``: bool ``(2, C, H, W)`` gripper pixels, only when the dataset stores masks.
+    - ``robot_masks``: bool ``(2, C, H, W)`` pixels of the whole robot (arm, hand, fingers), only when the
+      dataset stores them (``meta.has_robot_masks``: PyBullet demos converted by this version).
     - ``episode_index``, ``frame_index`` (of t), ``index`` (global index of t): int64 scalars.
 
     All cameras selected must share one image size.
@@ -82,5 +84,8 @@ class FramePairs(torch.utils.data.Dataset):
             "index": torch.tensor(int(d.index[t])),
         }
         if self.with_masks:
-            out["masks"] = torch.from_numpy(np.stack([d.masks(cam, rows) for cam in self.cameras], axis=1))
+            m = np.stack([d.mask_frames(cam, rows) for cam in self.cameras], axis=1)  # (2, C, H, W, 3)
+            out["masks"] = torch.from_numpy(m[..., 0] > 127)
+            if d.meta.has_robot_masks:
+                out["robot_masks"] = torch.from_numpy(m[..., 1] > 127)
         return out

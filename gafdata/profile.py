@@ -199,6 +199,7 @@ class GafMeta:
     profile: str = PROFILE_NAME
     profile_version: str = PROFILE_VERSION
     has_masks: bool = False
+    has_robot_masks: bool = False
 
     @property
     def camera_names(self) -> list[str]:
@@ -222,6 +223,7 @@ class GafMeta:
                 profile=str(d.get("profile", PROFILE_NAME)),
                 profile_version=str(d.get("profile_version", "")),
                 has_masks=bool(d.get("has_masks", False)),
+                has_robot_masks=bool(d.get("has_robot_masks", False)),
             )
         except (KeyError, TypeError, ValueError) as e:
             raise ProfileError(f"{where}: malformed ({type(e).__name__}: {e}); rewrite it with a converter") from e

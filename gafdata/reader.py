@@ -296,14 +296,31 @@ class GafDataset:
         return unpack_calibration(self.calibration[np.atleast_1d(rows)], len(self.camera_names))
 
     # ── images ──────────────────────────────────────────────────────────
+    def rows_of(self, index: np.ndarray | list[int]) -> np.ndarray:
+        """Global rows ``(n,)`` of the frames whose LeRobot ``index`` column holds ``index`` ``(n,)``."""
+        try:
+            return np.asarray([self._row_of_index[int(i)] for i in np.atleast_1d(np.asarray(index))], np.int64)
+        except KeyError as e:
+            raise GafDataError(f"{self.root}: no frame with index {e.args[0]}") from None
+
     def images(self, camera: str, rows: np.ndarray | list[int]) -> np.ndarray:
         """RGB frames ``uint8 (n, H, W, 3)`` of one camera at global rows ``rows``."""
         return self._frames(image_key(camera), np.atleast_1d(np.asarray(rows)))
 
     def masks(self, camera: str, rows: np.ndarray | list[int]) -> np.ndarray:
         """Gripper masks ``bool (n, H, W)`` of one camera at global rows ``rows``."""
-        frames = self._frames(mask_key(camera), np.atleast_1d(np.asarray(rows)))
-        return frames[..., 0] > 127
+        return self.mask_frames(camera, rows)[..., 0] > 127
+
+    def robot_masks(self, camera: str, rows: np.ndarray | list[int]) -> np.ndarray:
+        """Masks of the whole robot ``bool (n, H, W)`` (arm, hand and fingers) of one camera at ``rows``."""
+        return self.mask_frames(camera, rows)[..., 1] > 127
+
+    def mask_frames(self, camera: str, rows: np.ndarray | list[int]) -> np.ndarray:
+        """The stored mask images ``uint8 (n, H, W, 3)`` of one camera at ``rows``: the gripper in channels
+        0 and 2, the whole robot in channel 1 where ``meta.has_robot_masks`` (else the gripper again)."""
+        if not self.meta.has_masks:
+            raise GafDataError(f"{self.root}: stores no masks (meta/gaf.json has_masks is false)")
+        return self._frames(mask_key(camera), np.atleast_1d(np.asarray(rows)))
 
     def _frames(self, key: str, rows: np.ndarray) -> np.ndarray:
         ft = self.features.get(key)

@@ -99,7 +99,7 @@ def check_shards(shards: Sequence[ShardDataset]) -> None:
                 f"{where}its cameras [{_camera_text(meta)}] differ from {than} [{_camera_text(meta0)}]; "
                 "convert recordings with the same cameras (names, sizes, distortion) together"
             )
-        for name in ("dt_frames", "world_frame", "ee_frame", "has_masks", "profile_version"):
+        for name in ("dt_frames", "world_frame", "ee_frame", "has_masks", "has_robot_masks", "profile_version"):
             a, b = getattr(meta, name), getattr(meta0, name)
             if a != b:
                 raise ConversionError(

@@ -88,6 +88,8 @@ def _check_meta(ds: GafDataset) -> list[str]:
     )
     if extra:
         problems.append(f"meta/gaf.json: image features {extra} are not in its cameras list")
+    if meta.has_robot_masks and not meta.has_masks:
+        problems.append("meta/gaf.json: has_robot_masks is true but has_masks is false (robot masks ride in the masks)")
     if meta.has_masks:
         for cam in meta.cameras:
             mft = feats.get(mask_key(cam.name))

@@ -514,6 +514,7 @@ class FramePairWriter:
         dt_frames: int = DEFAULT_DT_FRAMES,
         video: bool = True,
         masks: bool = False,
+        robot_masks: bool = False,
         robot_type: str | None = None,
         world_frame: str = "world",
         ee_frame: str = "ee",
@@ -538,7 +539,10 @@ class FramePairWriter:
         """
         out = Path(out)
         vcodec = _check_request(out, fps, dt_frames, cameras, video, vcodec, overwrite, space_needed)
-        meta = GafMeta(list(cameras), int(dt_frames), world_frame, ee_frame, dict(source or {}), has_masks=bool(masks))
+        meta = GafMeta(
+            list(cameras), int(dt_frames), world_frame, ee_frame, dict(source or {}), has_masks=bool(masks),
+            has_robot_masks=bool(masks and robot_masks),
+        )
         partial = partial_path(out)
         repo = repo_id or f"gaf/{out.name}"
         LeRobotDataset, rgb_encoder, threads = _dataset_setup(video, vcodec, encoder_threads, len(cameras))
@@ -595,13 +599,16 @@ class FramePairWriter:
         task: str,
         masks: Mapping[str, np.ndarray] | None = None,
         extra: Mapping[str, Any] | None = None,
+        robot_masks: Mapping[str, np.ndarray] | None = None,
     ) -> None:
         """Append one synchronised frame to the current episode.
 
         images: per camera ``uint8 (H, W, 3)`` RGB, or a :class:`gafdata.video.EncodedFrame` to store a
         recorded JPEG as it is (MJPEG video; decoded for image storage); K: per camera ``(3, 3)`` pixels;
         T_cam_from_world: per camera ``(4, 4)`` OpenCV; state, action: ``(8,)`` as in the profile;
-        masks: per camera ``bool/uint8 (H, W)`` gripper pixels (required when the dataset has masks).
+        masks: per camera ``bool/uint8 (H, W)`` gripper pixels (required when the dataset has masks);
+        robot_masks: per camera ``bool/uint8 (H, W)`` pixels of the whole robot (required when the dataset
+        has robot masks, ``create(robot_masks=True)``).
         """
         frame: dict[str, Any] = {"task": task}
         ks: list[np.ndarray] = []
@@ -615,7 +622,7 @@ class FramePairWriter:
         for key, value in ((STATE_KEY, state), (ACTION_KEY, action)):
             frame[key] = _checked_pose8(key, value)
         if self.meta.has_masks:
-            frame.update(self._mask_images(masks))
+            frame.update(self._mask_images(masks, robot_masks))
         for key, value in (extra or {}).items():
             frame[key] = value
         with self._blame_disk("writing a frame"):
@@ -670,18 +677,36 @@ class FramePairWriter:
             raise ConversionError(f"camera {bad!r}: T_cam_from_world is not a rigid 4x4 transform")
         return calib
 
-    def _mask_images(self, masks: Mapping[str, np.ndarray] | None) -> dict[str, np.ndarray]:
-        """The frame's mask features: per camera ``uint8 (H, W, 3)``, 0 or 255 in all three channels."""
+    def _mask_images(
+        self, masks: Mapping[str, np.ndarray] | None, robot_masks: Mapping[str, np.ndarray] | None = None
+    ) -> dict[str, np.ndarray]:
+        """The frame's mask features: per camera ``uint8 (H, W, 3)`` of 0 or 255, the gripper in channels 0
+        and 2 and, with robot masks, the whole robot in channel 1 (else the gripper in all three)."""
         if masks is None:
             raise ConversionError("this dataset stores gripper masks: pass masks= for every frame")
+        if self.meta.has_robot_masks and robot_masks is None:
+            raise ConversionError("this dataset stores robot masks: pass robot_masks= for every frame")
         out: dict[str, np.ndarray] = {}
         for cam in self._cams:
-            m = np.asarray(masks[cam.name])
-            if m.shape != (cam.height, cam.width):
-                raise ConversionError(f"camera {cam.name!r}: mask is {m.shape}, expected {(cam.height, cam.width)}")
-            # LeRobot's image pipeline is RGB-only: the mask is stored as 0/255 in all 3 channels.
-            out[mask_key(cam.name)] = np.repeat((m.astype(bool).astype(np.uint8) * 255)[..., None], 3, -1)
+            shape = (cam.height, cam.width)
+            m = self._one_mask(cam.name, "mask", masks, shape)
+            # LeRobot's image pipeline is RGB-only: the mask is stored as 0/255 in 3 channels.
+            img = np.repeat((m * 255)[..., None], 3, -1)
+            if self.meta.has_robot_masks:
+                assert robot_masks is not None
+                img[..., 1] = self._one_mask(cam.name, "robot mask", robot_masks, shape) * 255
+            out[mask_key(cam.name)] = img
         return out
+
+    @staticmethod
+    def _one_mask(camera: str, what: str, masks: Mapping[str, np.ndarray], shape: tuple[int, int]) -> np.ndarray:
+        """Camera ``camera``'s mask of ``masks`` as ``uint8 (H, W)`` 0 / 1, checked against ``shape``."""
+        if camera not in masks:
+            raise ConversionError(f"camera {camera!r}: no {what} in this frame")
+        m = np.asarray(masks[camera])
+        if m.shape != shape:
+            raise ConversionError(f"camera {camera!r}: {what} is {m.shape}, expected {shape}")
+        return m.astype(bool).astype(np.uint8)
 
     def _raise_image_errors(self) -> None:
         """Raise the first image write LeRobot failed (it only logs them), naming the file and the cause."""

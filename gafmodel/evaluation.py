@@ -90,6 +90,14 @@ def evaluate_pairs(
             # Gripper region at t + dt (mesh at the recorded pose): where motion shows, if anywhere.
             row["psnr_future_gripper"] = masked_psnr(rendered[:, 1], batch.targets[:, 1], grip.future_masks)
             row["psnr_future_gripper_static"] = masked_psnr(static, batch.targets[:, 1], grip.future_masks)
+        arm = arm_masks(s, camera_names, batch.target_names)
+        if arm is not None:
+            # The arm's links (the robot without the hand and fingers), at t and t + dt.
+            if int(arm[:, 0].sum()) > 0:
+                row["psnr_now_arm"] = masked_psnr(rendered[:, 0], batch.targets[:, 0], arm[:, 0])
+            if int(arm[:, 1].sum()) > 0:
+                row["psnr_future_arm"] = masked_psnr(rendered[:, 1], batch.targets[:, 1], arm[:, 1])
+                row["psnr_future_arm_static"] = masked_psnr(static, batch.targets[:, 1], arm[:, 1])
         # Init action vs the recorded end-effector motion, from the gripper's pixels as a rollout finds
         # them (the mesh at the current pose; the dataset's masks when there is no state).
         mask_in = None
@@ -128,6 +136,21 @@ def evaluate_pairs(
         for name, v in per_cam.items()
     }
     return mean, rows, first
+
+
+def arm_masks(
+    sample: dict[str, torch.Tensor], camera_names: Sequence[str], target_names: Sequence[str]
+) -> torch.Tensor | None:
+    """The arm's pixels (the robot's masks without the gripper's) in the targets, ``(B, 2, M, H, W)``
+    bool at t and t + dt, from a pair sample's ``robot_masks`` and ``masks`` ``([B,] 2, C, H, W)``; None
+    when the sample has no robot masks."""
+    robot, grip = sample.get("robot_masks"), sample.get("masks")
+    if robot is None or grip is None:
+        return None
+    idx = [list(camera_names).index(c) for c in target_names]
+    arm = robot.bool() & ~grip.bool()
+    arm = arm if arm.dim() == 5 else arm[None]
+    return arm[:, :, idx]
 
 
 def masked_psnr(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> float:
@@ -180,10 +203,11 @@ def evaluate_model(
 
     The inputs are ``input_cameras`` at t; the targets every other camera of the dataset at t and t + Δt.
     Returns ``{"current_psnr", "current_ssim", "current_lpips", "future_psnr", ..., "future_psnr_static",
-    "current_psnr_gripper", "future_psnr_gripper", "future_psnr_gripper_static", "init_action_mm",
-    "hold_still_mm", "pairs"}``
+    "current_psnr_gripper", "future_psnr_gripper", "future_psnr_gripper_static", "current_psnr_arm",
+    "future_psnr_arm", "future_psnr_arm_static", "init_action_mm", "hold_still_mm", "pairs"}``
     (LPIPS None when the VGG weights are not on disk; the gripper and init-action figures None where the
-    pairs have no end-effector state), and ``gripper_gain`` (:func:`gripper_gain`, None without them).
+    pairs have no end-effector state, the arm's where the dataset has no robot masks), and
+    ``gripper_gain`` (:func:`gripper_gain`, None without them).
     """
     from gafmodel.losses import load_lpips
 
@@ -201,6 +225,10 @@ def evaluate_model(
     out["current_psnr_gripper"] = mean.get("psnr_now_gripper")
     out["future_psnr_gripper"] = mean.get("psnr_future_gripper")
     out["future_psnr_gripper_static"] = mean.get("psnr_future_gripper_static")
+    # The arm's links (robot masks minus gripper masks; None for datasets without robot masks).
+    out["current_psnr_arm"] = mean.get("psnr_now_arm")
+    out["future_psnr_arm"] = mean.get("psnr_future_arm")
+    out["future_psnr_arm_static"] = mean.get("psnr_future_arm_static")
     out["init_action_mm"] = mean.get("init_action_trans_mm")
     out["hold_still_mm"] = mean.get("ee_motion_mm")
     out["gripper_gain"] = gripper_gain(rows)
@@ -230,6 +258,31 @@ def gripper_gain(rows: Sequence[dict[str, Any]], n_boot: int = 10_000, seed: int
         "mean": mean, "ci95_pairs": [lo_p, hi_p], "ci95_episodes": [lo_e, hi_e], "episodes": per_ep,
         "below_zero": int(sum(g < 0 for g in gains)), "n": len(gains),
     }  # fmt: skip
+
+
+def paired_difference(
+    rows: Sequence[dict[str, Any]], baseline_rows: Sequence[dict[str, Any]], key: str,
+    n_boot: int = 10_000, seed: int = 0,
+) -> dict[str, Any] | None:  # fmt: skip
+    """``rows[i][key] - baseline_rows[i][key]`` over the pairs where both have ``key`` (two models'
+    :func:`evaluate_pairs` rows on the same samples, in the same order): ``{"mean", "ci95_pairs",
+    "ci95_episodes", "below_zero", "n"}`` (bootstraps as in :func:`gripper_gain`), or None."""
+    if len(rows) != len(baseline_rows):
+        raise ValueError(f"paired rows differ in length: {len(rows)} and {len(baseline_rows)}")
+    diffs, episodes = [], []
+    for a, b in zip(rows, baseline_rows, strict=True):
+        if (a["episode"], a["frame"]) != (b["episode"], b["frame"]):
+            raise ValueError(f"rows are not paired: episode/frame {a['episode']}/{a['frame']} against "
+                             f"{b['episode']}/{b['frame']}")  # fmt: skip
+        if a.get(key) is not None and b.get(key) is not None:
+            diffs.append(a[key] - b[key])
+            episodes.append(a["episode"])
+    if not diffs:
+        return None
+    mean, lo_p, hi_p = cluster_bootstrap_mean(diffs, list(range(len(diffs))), n_boot, seed)
+    _, lo_e, hi_e = cluster_bootstrap_mean(diffs, episodes, n_boot, seed)
+    return {"mean": mean, "ci95_pairs": [lo_p, hi_p], "ci95_episodes": [lo_e, hi_e],
+            "below_zero": int(sum(d < 0 for d in diffs)), "n": len(diffs)}  # fmt: skip
 
 
 @torch.no_grad()

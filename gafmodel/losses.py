@@ -14,6 +14,12 @@ Motion supervision (not in the paper; all weights 0 by default, i.e. the paper's
 flow, gripper depth and gripper-masked future and current terms of :mod:`gafmodel.motion_supervision`,
 added with ``gripper_flow_weight``, ``gripper_depth_weight``, ``gripper_future_weight`` and
 ``gripper_now_weight`` when a :class:`~gafmodel.motion_supervision.GripperTargets` is passed.
+
+Robot term (not in the paper; 0 by default): ``robot_now_weight`` adds the current MSE again over the
+whole robot's pixels (arm, hand and fingers) in the target views at t, from the dataset's robot masks
+(``gafdata`` ``robot_masks``, PyBullet's segmentation). The arm's links are thin and a few per cent of
+every image, and neither the gripper terms nor the mesh cover them: without it the arm renders as a
+faint smear. It needs no end-effector state.
 """
 
 from __future__ import annotations
@@ -130,7 +136,7 @@ class GafLoss(nn.Module):
     ``mse_future``, ``lpips_now``, ``lpips_future`` (absent without LPIPS) and ``far``, detached; with
     gripper targets also ``gripper_flow`` (m), ``gripper_depth`` (m), ``gripper_future`` and
     ``gripper_now`` (MSE), each
-    computed (and reported) only when its weight is positive.
+    computed (and reported) only when its weight is positive; ``robot_now`` (MSE) likewise.
 
     Args:
         lpips_weight: lambda (paper 0.05); 0 disables LPIPS.
@@ -144,6 +150,8 @@ class GafLoss(nn.Module):
         gripper_token_weight, gripper_mask_weight: weights of the gripper token's terms
             (:func:`gafmodel.motion_supervision.gripper_token_losses`); used only when :meth:`forward` gets
             Gaussians with a ``gripper_motion``.
+        robot_now_weight: weight of the robot-masked current MSE (module docstring); :meth:`forward` then
+            needs ``robot_masks``.
     """
 
     def __init__(
@@ -159,6 +167,7 @@ class GafLoss(nn.Module):
         gripper_now_weight: float = 0.0,
         gripper_token_weight: float = 0.0,
         gripper_mask_weight: float = 0.0,
+        robot_now_weight: float = 0.0,
     ) -> None:
         super().__init__()
         self.lpips_weight = lpips_weight
@@ -183,6 +192,9 @@ class GafLoss(nn.Module):
         bad = {k: w for k, w in self.gripper_weights.items() if not w >= 0}
         if bad:
             raise ValueError(f"gripper loss weights must be >= 0, got {bad}")
+        if not robot_now_weight >= 0:
+            raise ValueError(f"robot_now_weight must be >= 0, got {robot_now_weight}")
+        self.robot_now_weight = float(robot_now_weight)
 
     @property
     def uses_gripper(self) -> bool:
@@ -201,9 +213,11 @@ class GafLoss(nn.Module):
         delta_means: Tensor | None = None,
         gripper: GripperTargets | None = None,
         gaussians: Gaussians | None = None,
+        robot_masks: Tensor | None = None,
     ) -> dict[str, Tensor]:
         """``delta_means (B, N, 3)`` and ``gripper`` are needed when a gripper weight is positive;
-        ``gaussians`` (the model's output) for the gripper token's terms."""
+        ``gaussians`` (the model's output) for the gripper token's terms; ``robot_masks (B, T, M, H, W)``
+        (the robot's pixels in the targets at t, T >= 1) when ``robot_now_weight`` is positive."""
         if rendered.shape != targets.shape or rendered.dim() != 6 or rendered.shape[1] != 2:
             raise ValueError(f"rendered and targets must both be (B, 2, M, 3, H, W), got "
                              f"{tuple(rendered.shape)} and {tuple(targets.shape)}")  # fmt: skip
@@ -224,6 +238,15 @@ class GafLoss(nn.Module):
         far = far_centre_regulariser(means, self.far_threshold)
         out["far"] = far.detach()
         total = total + far
+        if self.robot_now_weight > 0:
+            if robot_masks is None:
+                raise ValueError(
+                    "robot_now_weight > 0 needs the robot masks of the targets at t: a dataset with "
+                    "has_robot_masks (PyBullet demos converted by this gafdata)"
+                )
+            robot = masked_mse(rendered[:, 0], targets[:, 0], robot_masks[:, 0])
+            total = total + self.robot_now_weight * robot
+            out["robot_now"] = robot.detach()
         if self.uses_gripper:
             if gripper is None or delta_means is None:
                 raise ValueError("gripper loss weights are set: pass delta_means and gripper (GripperTargets)")

@@ -56,6 +56,8 @@ class WorldModelLossConfig:
             (:mod:`gafmodel.motion_supervision`: gripper flow and depth L1 in m, gripper-masked future and
             current MSE).
         gripper_token, gripper_mask: weights of the gripper token's terms (:mod:`gafmodel.gripper_motion`).
+        robot_now: weight of the robot-masked current MSE (:class:`gafmodel.losses.GafLoss`; needs a
+            dataset with robot masks). Independent of ``motion_supervision``.
     """
 
     # Plain config fields: same-shape rows as the other config dataclasses, not copied logic.
@@ -68,6 +70,7 @@ class WorldModelLossConfig:
     gripper_now: float = 0.0
     gripper_token: float = 1.0
     gripper_mask: float = 0.1
+    robot_now: float = 0.0
 
     def gripper_weights(self) -> dict[str, float]:
         """``GafLoss`` keyword arguments of the motion supervision (all 0 without ``motion_supervision``)."""
@@ -85,8 +88,9 @@ class WorldModelLossConfig:
     def build(self) -> GafLoss:
         """The loss module (LPIPS loaded from the local cache when ``lpips_weight`` > 0, else none)."""
         return GafLoss(
-            lpips_weight=self.lpips_weight, lpips="auto", pyramid=tuple(self.pyramid), **self.gripper_weights()
-        )
+            lpips_weight=self.lpips_weight, lpips="auto", pyramid=tuple(self.pyramid),
+            robot_now_weight=self.robot_now, **self.gripper_weights(),
+        )  # fmt: skip
 
 
 #: :func:`overfit`'s loss: on one pair MSE is the target (no LPIPS), the scripts' pyramid, no motion
@@ -174,7 +178,21 @@ def subset_targets(batch: PairBatch, idx: torch.Tensor, render_scale: int = 1) -
         K_targets=K,
         T_cam_from_world_targets=batch.T_cam_from_world_targets[:, :, idx],
         target_names=[batch.target_names[i] for i in idx.tolist()],
+        robot_masks_targets=_subset_masks(batch.robot_masks_targets, idx, render_scale),
     )
+
+
+def _subset_masks(masks: torch.Tensor | None, idx: torch.Tensor, render_scale: int) -> torch.Tensor | None:
+    """Target masks ``(B, T, M, H, W)`` of the targets ``idx``, at ``1 / render_scale`` resolution (a
+    pixel is in where any of its s x s pixels is)."""
+    if masks is None:
+        return None
+    m = masks[:, :, idx]
+    if render_scale > 1:
+        B, T, k, H, W = m.shape
+        pooled = torch.nn.functional.max_pool2d(m.reshape(-1, 1, H, W).float(), render_scale)
+        m = pooled.reshape(B, T, k, H // render_scale, W // render_scale) > 0
+    return m
 
 
 def render_pair(
@@ -217,7 +235,8 @@ def pair_loss(
             gripper.mask &= future_ok[:, None]
             if gripper.future_masks is not None:
                 gripper.future_masks &= future_ok[:, None, None, None]
-    return loss_fn(rendered, batch.targets, g.means, g.delta_means, gripper, gaussians=g)
+    return loss_fn(rendered, batch.targets, g.means, g.delta_means, gripper, gaussians=g,
+                   robot_masks=batch.robot_masks_targets)  # fmt: skip
 
 
 def world_model_step(
@@ -366,7 +385,9 @@ def collate(samples: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tenso
     }
 
 
-_LOSS_TERMS = ("gripper_flow", "gripper_depth", "gripper_future", "gripper_now", "gripper_token", "gripper_mask")
+_LOSS_TERMS = (
+    "gripper_flow", "gripper_depth", "gripper_future", "gripper_now", "gripper_token", "gripper_mask", "robot_now",
+)  # fmt: skip
 
 
 def train_on_pairs(

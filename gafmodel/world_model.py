@@ -363,7 +363,9 @@ class PairBatch:
     ``T_cam_from_world_targets (B, 2, M, 4, 4)``; ``input_names``, ``target_names``; ``state (B, 2, 8)``
     (end-effector position m, quaternion x, y, z, w, opening, at t and t + dt) or None;
     ``token_inputs (B, Vt, 3, H, W)`` at t: the images of the gripper token's extra cameras
-    (``GafModelConfig.token_cameras``), or None.
+    (``GafModelConfig.token_cameras``), or None; ``robot_masks_targets (B, T, M, H, W)`` bool, the whole
+    robot's pixels (arm, hand, fingers) in the target views at t (``T = 1``) or at t and t + dt
+    (``T = 2``), or None (a dataset without robot masks).
     """
 
     inputs: Tensor
@@ -377,6 +379,7 @@ class PairBatch:
     target_names: list[str]
     state: Tensor | None = None
     token_inputs: Tensor | None = None
+    robot_masks_targets: Tensor | None = None
 
     def to(self, device: torch.device | str) -> PairBatch:
         return dataclasses.replace(
@@ -425,7 +428,9 @@ def split_pair(
 
     ``camera_names`` is the order of the sample's camera axis C. Inputs are ``input_cameras`` at t;
     targets default to every other camera (e.g. ``novel_*`` and ``wrist``), at t and at t + dt;
-    ``token_cameras`` (at t) feed the gripper token only and may also be targets.
+    ``token_cameras`` (at t) feed the gripper token only and may also be targets. The sample's
+    ``robot_masks`` (``(T, C, H, W)``, T = 1 or 2 times from t), where present, become the targets'
+    ``robot_masks_targets``.
     """
     images = sample["images"]
     batched = images.dim() == 6
@@ -450,6 +455,7 @@ def split_pair(
     images, K, T = b(images).float(), b(sample["K"]).float(), b(sample["T_cam_from_world"]).float()
     masks = sample.get("masks")
     state = sample.get("state")
+    robot = sample.get("robot_masks")
     return PairBatch(
         inputs=images[:, 0, ii],
         K_inputs=K[:, 0, ii],
@@ -462,6 +468,7 @@ def split_pair(
         target_names=list(target_cameras),
         state=None if state is None else b(state).float(),
         token_inputs=images[:, 0, ki] if ki else None,
+        robot_masks_targets=None if robot is None else b(robot)[:, :, ti].bool(),
     )
 
 

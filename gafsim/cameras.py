@@ -140,7 +140,8 @@ def render(
     """Render every camera with the TinyRenderer.
 
     Returns per camera ``{"image": uint8 (H, W, 3), "K": (3, 3), "T_cam_from_world": (4, 4),
-    "mask": bool (H, W)}``; the mask marks pixels of the Panda's hand and finger links.
+    "mask": bool (H, W), "robot_mask": bool (H, W)}``; ``mask`` marks the pixels of the Panda's hand and
+    finger links, ``robot_mask`` those of every Panda link (arm, hand and fingers).
     """
     out: dict[str, dict[str, np.ndarray]] = {}
     T_links: dict[str, np.ndarray] = {}
@@ -178,5 +179,6 @@ def render(
             body = np.where(seg >= 0, seg & ((1 << 24) - 1), -1)
             link = np.where(seg >= 0, (seg >> 24) - 1, -2)
             entry["mask"] = (body == panda.body) & np.isin(link, panda.gripper_links)
+            entry["robot_mask"] = body == panda.body
         out[cam.name] = entry
     return out

@@ -11,7 +11,10 @@ compatible), LPIPS (only when the VGG16 weights are on disk) for current and fut
 "static" future baseline (current Gaussians rendered at t + dt, i.e. a zero motion head); and the init
 action's error against the recorded end-effector motion (gripper masks of the input views, weighted
 Kabsch). ``--checkpoint`` evaluates a saved model (or a GAF policy checkpoint folder) without training,
-on the last ``--val-episodes`` episodes, which may be all of them. Writes ``--out/metrics.json`` and
+on the last ``--val-episodes`` episodes, which may be all of them. Where the dataset has robot masks, the
+arm's links (robot minus gripper) get their own PSNR at t and t + dt. ``--baseline-checkpoint`` scores a
+second saved model on the same pairs and prints the paired differences (this model minus the baseline)
+of the novel views, the arm and the gripper region, with 95 % bootstrap intervals. Writes ``--out/metrics.json`` and
 ``--out/model.pt``; ``--save-policy DIR`` also writes the model as a world-model-stage GAF policy
 checkpoint (``config.json``, ``model.safetensors`` and LeRobot's processor files), for
 ``lerobot-train --policy.stage=refiner --policy.world_model_path=DIR``, ``lerobot-eval --policy.path=DIR``
@@ -33,10 +36,49 @@ import torch
 
 from gaf.training_options import add_loss_arguments, add_start_arguments, loss_config, start_plane_height
 from gafdata.profile import CALIBRATION_KEY
-from gafmodel.evaluation import as_float, evaluate_pairs, gripper_gain, save_picture
+from gafmodel.evaluation import as_float, evaluate_pairs, gripper_gain, paired_difference, save_picture
 from gafmodel.losses import load_lpips
 from gafmodel.training import cache_pairs, make_model, split_by_episode, train_on_pairs
 from gafmodel.world_model import DEFAULT_INPUT_CAMERAS, GaussianActionField, split_pair
+
+
+def load_saved_model(path: str) -> GaussianActionField:
+    """A model.pt of this script or a GAF policy checkpoint folder, as a :class:`GaussianActionField`."""
+    from gaf.token_fit import load_world_model
+
+    config, state = load_world_model(Path(path))
+    model = GaussianActionField(config)
+    model.load_state_dict(state)
+    return model
+
+
+#: The per-pair figures compared with ``--baseline-checkpoint``: (row key, label).
+COMPARED = (
+    ("psnr_now", "novel views at t"),
+    ("psnr_future", "novel views at t+dt"),
+    ("psnr_now_arm", "arm at t"),
+    ("psnr_future_arm", "arm at t+dt"),
+    ("psnr_now_gripper", "gripper at t"),
+    ("psnr_future_gripper", "gripper region at t+dt"),
+)
+
+
+def compare_with_baseline(
+    rows: Sequence[dict[str, Any]], baseline: GaussianActionField, samples: Sequence[dict[str, Any]],
+    names: Sequence[str], label: str,
+) -> dict[str, Any]:  # fmt: skip
+    """Score ``baseline`` on ``samples`` (those ``rows`` came from) and print this model minus it, paired."""
+    _, base_rows, _ = evaluate_pairs(baseline, samples, names, None)
+    out: dict[str, Any] = {"checkpoint": label, "pairs": base_rows, "differences": {}}
+    print(f"paired against the baseline {label} (this model minus it, 95 % bootstrap CI over pairs):")
+    for key, text in COMPARED:
+        d = paired_difference(rows, base_rows, key)
+        if d is None:
+            continue
+        out["differences"][key] = d
+        lo, hi = d["ci95_pairs"]
+        print(f"  {text:>22}: {d['mean']:+.2f} dB ({lo:+.2f} to {hi:+.2f}; n={d['n']}, {d['below_zero']} below 0)")
+    return out
 
 
 def paired_ratio(
@@ -111,6 +153,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         help="evaluate this saved model instead of training: a model.pt of this script or a GAF policy "
         "checkpoint folder (lerobot-train's pretrained_model, gaf.token_fit --into-policy's output)",
     )  # fmt: skip
+    ap.add_argument(
+        "--baseline-checkpoint", default=None,
+        help="also score this saved model on the same held-out pairs and print the paired differences",
+    )  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--save-policy", default=None, help="also write a world-model-stage GAF policy checkpoint here")
     ap.add_argument("--out", default="eval_out")
@@ -138,11 +184,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     torch.manual_seed(args.seed)
     curve: list[dict[str, float]] = []
     if args.checkpoint:
-        from gaf.token_fit import load_world_model
-
-        config, state = load_world_model(Path(args.checkpoint))
-        model = GaussianActionField(config)
-        model.load_state_dict(state)
+        model = load_saved_model(args.checkpoint)
     else:
         t0 = time.perf_counter()
         train_samples = cache_pairs(pairs, train_idx)
@@ -165,8 +207,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             prior_plane_height=start_plane_height(args),
             motion_supervision=not args.paper_loss, loss_gripper_flow=args.gripper_flow,
             loss_gripper_depth=args.gripper_depth, loss_gripper_future=args.gripper_future,
-            gripper_token=args.gripper_token, loss_gripper_token=args.gripper_token_weight,
-            loss_gripper_mask=args.gripper_mask_weight,
+            loss_gripper_now=args.gripper_now, loss_robot_now=args.robot_now, gripper_token=args.gripper_token,
+            loss_gripper_token=args.gripper_token_weight, loss_gripper_mask=args.gripper_mask_weight,
         )  # fmt: skip
         print(f"wrote the world-model policy checkpoint {path}")
     lpips_net = load_lpips()
@@ -187,6 +229,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
           f"future {f('lpips_future', '{:.3f}')}")  # fmt: skip
     print(f"gripper region at t+dt: PSNR {f('psnr_future_gripper')} dB against "
           f"{f('psnr_future_gripper_static')} dB for the static copy; at t {f('psnr_now_gripper')} dB")  # fmt: skip
+    if mean.get("psnr_now_arm") is not None:
+        print(f"arm links (robot masks minus the gripper's): PSNR at t {f('psnr_now_arm')} dB, at t+dt "
+              f"{f('psnr_future_arm')} dB (static copy {f('psnr_future_arm_static')} dB)")  # fmt: skip
     gain = gripper_gain(rows)
     if gain is not None:
         (lo, hi), (elo, ehi) = gain["ci95_pairs"], gain["ci95_episodes"]
@@ -207,6 +252,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         result["init_action_over_hold_still"] = ratio
     for name, v in mean["psnr_per_camera"].items():  # type: ignore[union-attr]
         print(f"  {name:>12}: PSNR now {v['now']:.2f} dB, future {v['future']:.2f} dB")
+    if args.baseline_checkpoint:
+        result["baseline"] = compare_with_baseline(
+            rows, load_saved_model(args.baseline_checkpoint), val_samples, names, args.baseline_checkpoint
+        )
     (out / "metrics.json").write_text(json.dumps(result, indent=1))
     print(f"wrote {out / 'metrics.json'}")
     return result

@@ -111,3 +111,44 @@ def test_gripper_mask_round_trip(tiny_png_dataset):
     ds = GafDataset(tiny_png_dataset)
     m = ds.masks("wrist", [3])[0]
     assert m.dtype == bool and m.shape == (24, 32) and np.array_equal(np.flatnonzero(m.any(1)), [3])
+    # Without robot masks their channel repeats the gripper's, and the meta says so.
+    assert not ds.meta.has_robot_masks and np.array_equal(ds.robot_masks("wrist", [3])[0], m)
+
+
+def test_robot_masks_ride_in_channel_1_and_are_required_per_frame(tmp_path):
+    from gaf_testing import tiny_frames
+
+    from gafdata.errors import ConversionError
+    from gafdata.pairs import FramePairs
+    from gafdata.reader import GafDataset
+    from gafdata.validate import validate_dataset
+    from gafdata.writer import CameraSpec, FramePairWriter
+
+    cams = [CameraSpec("left", "static", 32, 24), CameraSpec("wrist", "wrist", 32, 24)]
+    frames = list(tiny_frames(0, 10))
+    robots = []
+    for fr in frames:
+        robot = {c: m.copy() for c, m in fr["masks"].items()}
+        for m in robot.values():
+            m[:, :5] = True  # an arm beside the gripper's row
+        robots.append(robot)
+    out = tmp_path / "ds"
+    with FramePairWriter.create(
+        out, fps=10, cameras=cams, source={"kind": "test"}, video=False, masks=True, robot_masks=True
+    ) as w:
+        with pytest.raises(ConversionError, match="pass robot_masks= for every frame"):
+            w.add_frame(task="t", **frames[0])
+        wrong = {"left": np.zeros((3, 3), bool), "wrist": robots[0]["wrist"]}
+        with pytest.raises(ConversionError, match=r"camera 'left': robot mask is \(3, 3\), expected \(24, 32\)"):
+            w.add_frame(task="t", robot_masks=wrong, **frames[0])
+        for fr, robot in zip(frames, robots, strict=True):
+            w.add_frame(task="t", robot_masks=robot, **fr)
+        w.save_episode()
+    assert validate_dataset(out) == []
+    ds = GafDataset(out)
+    assert ds.meta.has_masks and ds.meta.has_robot_masks
+    np.testing.assert_array_equal(ds.masks("wrist", [3])[0], frames[3]["masks"]["wrist"])
+    np.testing.assert_array_equal(ds.robot_masks("wrist", [3])[0], robots[3]["wrist"])
+    pair = FramePairs(out, dt_frames=2)[1]
+    np.testing.assert_array_equal(pair["robot_masks"][1, 0].numpy(), robots[3]["left"])
+    np.testing.assert_array_equal(pair["masks"][1, 0].numpy(), frames[3]["masks"]["left"])

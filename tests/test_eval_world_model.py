@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -20,8 +21,9 @@ _script = runpy.run_path(str(REPO / "scripts" / "eval_world_model.py"), run_name
 SIZE = 32
 
 
-def _dataset(out: Path, episodes: int = 2, length: int = 10) -> Path:
-    """Two input cameras and one target camera looking down at the end effector, which moves along x."""
+def _dataset(out: Path, episodes: int = 2, length: int = 10, robot: bool = False) -> Path:
+    """Two input cameras and one target camera looking down at the end effector, which moves along x;
+    with ``robot``, masks too: an arm (a band of columns) and a gripper (a square inside it)."""
     from gafdata.geometry import intrinsics, make_transform
     from gafdata.writer import CameraSpec, FramePairWriter
 
@@ -29,7 +31,14 @@ def _dataset(out: Path, episodes: int = 2, length: int = 10) -> Path:
     cams = [CameraSpec(n, "static", SIZE, SIZE) for n in names]
     rng = np.random.default_rng(0)
     down = np.diag([1.0, -1.0, -1.0])  # camera z along world -z
-    with FramePairWriter.create(out, fps=10, cameras=cams, source={"kind": "test"}, masks=False) as w:
+    grip = np.zeros((SIZE, SIZE), bool)
+    grip[10:14, 4:8] = True
+    arm = np.zeros((SIZE, SIZE), bool)
+    arm[:, 2:10] = True
+    masks = {"masks": {c.name: grip for c in cams}, "robot_masks": {c.name: arm for c in cams}} if robot else {}
+    with FramePairWriter.create(
+        out, fps=10, cameras=cams, source={"kind": "test"}, masks=robot, robot_masks=robot
+    ) as w:
         for _ in range(episodes):
             for f in range(length):
                 images = {c.name: rng.integers(0, 255, (SIZE, SIZE, 3), dtype=np.uint8) for c in cams}
@@ -37,7 +46,8 @@ def _dataset(out: Path, episodes: int = 2, length: int = 10) -> Path:
                 T = {c.name: np.linalg.inv(make_transform(down, [0.4 + 0.05 * i, 0.0, 0.8]))
                      for i, c in enumerate(cams)}  # fmt: skip
                 state = np.array([0.4 + 0.01 * f, 0.0, 0.3, 1.0, 0.0, 0.0, 0.0, 1.0])
-                w.add_frame(task="t", images=images, K=K, T_cam_from_world=T, state=state, action=state.copy())
+                w.add_frame(task="t", images=images, K=K, T_cam_from_world=T, state=state, action=state.copy(),
+                            **masks)  # fmt: skip
             w.save_episode()
     return out
 
@@ -56,3 +66,26 @@ def test_a_policy_checkpoint_is_evaluated_on_a_dataset_held_out_whole(tmp_path: 
     gain = saved["gripper_gain"]  # the gripper's mesh is in the target view at t + dt
     assert 0 < gain["n"] <= result["val_pairs"] and gain["ci95_pairs"][0] <= gain["mean"] <= gain["ci95_pairs"][1]
     assert set(gain["episodes"]) == {"0", "1"}
+
+
+def test_the_arm_is_scored_and_a_baseline_is_compared_on_the_same_pairs(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    GafPolicy(_config(stage="world_model")).save_pretrained(tmp_path / "a")
+    torch.manual_seed(1)
+    GafPolicy(_config(stage="world_model")).save_pretrained(tmp_path / "b")
+    data = _dataset(tmp_path / "ds", robot=True)
+    out = tmp_path / "eval"
+    result = _script["main"](["--checkpoint", str(tmp_path / "a"), "--dataset", str(data), "--val-episodes", "1",
+                              "--baseline-checkpoint", str(tmp_path / "b"), "--lpips-weight", "0",
+                              "--threads", "1", "--out", str(out)])  # fmt: skip
+    rows, base = result["pairs"], result["baseline"]["pairs"]
+    assert all(r["psnr_now_arm"] > 0 and r["psnr_future_arm_static"] > 0 for r in rows)
+    assert [(r["episode"], r["frame"]) for r in rows] == [(r["episode"], r["frame"]) for r in base]
+    diffs = result["baseline"]["differences"]
+    expected = np.mean([a["psnr_now_arm"] - b["psnr_now_arm"] for a, b in zip(rows, base, strict=True)])
+    assert diffs["psnr_now_arm"]["mean"] == pytest.approx(expected)
+    assert diffs["psnr_now_arm"]["n"] == len(rows) and {"psnr_now", "psnr_future_arm"} <= set(diffs)
+    lo, hi = diffs["psnr_now"]["ci95_pairs"]
+    assert lo <= diffs["psnr_now"]["mean"] <= hi
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["baseline"]["checkpoint"] == str(tmp_path / "b")

@@ -183,3 +183,51 @@ def test_gripper_now_term_is_the_current_mse_over_the_gripper_at_t() -> None:
     grad = rendered.grad.abs().sum((0, 2, 3))  # (2, H, W)
     assert float(grad[1].max()) == 0.0 and float(grad[0][~now[0, 0]].max()) == 0.0
     assert float(grad[0][now[0, 0]].min()) > 0
+
+
+def test_robot_now_term_is_the_current_mse_over_the_robot_masks_at_t() -> None:
+    rendered = torch.rand(2, 2, 3, 3, 16, 16, requires_grad=True)
+    targets = torch.rand(2, 2, 3, 3, 16, 16)
+    means = torch.zeros(2, 10, 3)
+    robot = torch.zeros(2, 1, 3, 16, 16, dtype=torch.bool)
+    robot[0, 0, 1, 2:9, 4:6] = True  # an arm link in one target of the first sample only
+    loss = GafLoss(lpips=None, robot_now_weight=2.0)
+    with pytest.raises(ValueError, match="robot masks of the targets at t"):
+        loss(rendered, targets, means)
+    out = loss(rendered, targets, means, robot_masks=robot)
+    sel = (slice(0, 1), 0, slice(1, 2), slice(None), slice(2, 9), slice(4, 6))
+    manual = float(((rendered[sel] - targets[sel]) ** 2).mean().detach())
+    assert float(out["robot_now"]) == pytest.approx(manual, rel=1e-5)
+    base = GafLoss(lpips=None)(rendered, targets, means)
+    assert "robot_now" not in base
+    assert float(out["loss"].detach()) == pytest.approx(float(base["loss"].detach()) + 2 * manual, rel=1e-5)
+    # Masks at t and t + dt (T = 2) use the ones at t; the gradient stays inside the mask at t.
+    both = torch.cat([robot, ~robot], 1)
+    out2 = loss(rendered, targets, means, robot_masks=both)
+    assert float(out2["robot_now"]) == pytest.approx(manual, rel=1e-5)
+    (out2["loss"] - base["loss"]).backward()
+    grad = rendered.grad.abs().sum(3)  # (B, 2, M, H, W)
+    assert float(grad[:, 1].max()) == 0.0 and float(grad[:, 0][~robot[:, 0]].max()) == 0.0
+    assert float(grad[:, 0][robot[:, 0]].min()) > 0
+    with pytest.raises(ValueError, match="robot_now_weight must be >= 0"):
+        GafLoss(lpips=None, robot_now_weight=-1.0)
+
+
+def test_split_pair_and_subset_targets_carry_the_robot_masks() -> None:
+    from gafmodel.training import subset_targets
+    from gafmodel.world_model import split_pair
+
+    names = ["front_left", "front_right", "novel_0", "novel_1"]
+    robot = torch.zeros(2, 4, 8, 8, dtype=torch.bool)
+    robot[0, 3, 2, 5] = True  # novel_1 at t: one pixel
+    sample = {
+        "images": torch.rand(2, 4, 3, 8, 8), "K": torch.eye(3).expand(2, 4, 3, 3),
+        "T_cam_from_world": torch.eye(4).expand(2, 4, 4, 4), "robot_masks": robot,
+    }  # fmt: skip
+    batch = split_pair(sample, names)
+    assert batch.robot_masks_targets is not None and batch.robot_masks_targets.shape == (1, 2, 2, 8, 8)
+    assert bool(batch.robot_masks_targets[0, 0, 1, 2, 5]) and int(batch.robot_masks_targets.sum()) == 1
+    sub = subset_targets(batch, torch.tensor([1]), render_scale=2)
+    assert sub.robot_masks_targets is not None and sub.robot_masks_targets.shape == (1, 2, 1, 4, 4)
+    assert bool(sub.robot_masks_targets[0, 0, 0, 1, 2]) and int(sub.robot_masks_targets.sum()) == 1
+    assert split_pair({k: v for k, v in sample.items() if k != "robot_masks"}, names).robot_masks_targets is None

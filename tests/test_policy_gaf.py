@@ -94,6 +94,71 @@ def test_world_model_stage_trains_and_masks_padded_futures():
         policy.forward(syn.batch(2, SIZE))
 
 
+def _robot_mask_dataset(out: Path) -> Path:
+    """One 10-frame episode of the synthetic cameras whose robot mask at frame f is column 0's first
+    f + 1 pixels (the gripper mask: none)."""
+    import numpy as np
+
+    from gafdata.writer import CameraSpec, FramePairWriter
+
+    cams = [CameraSpec(c, "static", SIZE, SIZE) for c in syn.CAMERAS]
+    K = syn.batch(1, SIZE)["observation.calibration"][0].reshape(len(cams), 25)
+    with FramePairWriter.create(
+        out, fps=10, cameras=cams, source={"kind": "test"}, video=False, masks=True, robot_masks=True
+    ) as w:
+        for f in range(10):
+            robot = np.zeros((SIZE, SIZE), bool)
+            robot[: f + 1, 0] = True
+            state = np.array([0.4, 0.0, 0.3, 0.0, 0.0, 0.0, 1.0, 1.0])
+            w.add_frame(
+                task="t", images={c.name: np.zeros((SIZE, SIZE, 3), np.uint8) for c in cams},
+                K={c.name: K[i, :9].reshape(3, 3).double().numpy() for i, c in enumerate(cams)},
+                T_cam_from_world={c.name: K[i, 9:].reshape(4, 4).double().numpy() for i, c in enumerate(cams)},
+                state=state, action=state, masks={c.name: np.zeros((SIZE, SIZE), bool) for c in cams},
+                robot_masks={c.name: robot for c in cams},
+            )  # fmt: skip
+        w.save_episode()
+    return out
+
+
+def test_world_model_stage_adds_the_robot_term_from_the_mask_images(tiny_png_dataset, tmp_path):
+    from types import SimpleNamespace
+
+    from gafdata.errors import GafDataError
+
+    torch.manual_seed(0)
+    policy = GafPolicy(_config(stage="world_model", loss_robot_now=1.0))
+    b = syn.batch(2, SIZE, time_steps=2)
+    with pytest.raises(GafDataError, match=r"loss_robot_now > 0 but the batch has neither masks"):
+        policy.forward(b)
+    for c in syn.CAMERAS:  # LeRobot's float mask images at t: the robot in channel 1 only
+        m = torch.zeros(2, 3, SIZE, SIZE)
+        m[:, 1, 4:12, 6:9] = 1.0
+        b[f"masks.{c}"] = m
+    loss, info = policy.forward(b)
+    assert torch.isfinite(loss) and info["robot_now"] > 0
+    masks = policy._robot_masks(b, ["wrist", "novel_0"])
+    assert masks.shape == (2, 1, 2, SIZE, SIZE) and int(masks.sum()) == 2 * 2 * 8 * 3
+    windowed = {k: v[:, None].expand(-1, 2, -1, -1, -1) if k.startswith("masks.") else v for k, v in b.items()}
+    assert torch.equal(policy._robot_masks(windowed, ["wrist", "novel_0"]), masks)
+    assert "robot_now" not in GafPolicy(_config(stage="world_model")).forward(b)[1]
+    # lerobot-train's batches lack masks.* (LeRobot's processor drops them): read at the frame index.
+    data = _robot_mask_dataset(tmp_path / "robot")
+    policy = GafPolicy(_config(stage="world_model", loss_robot_now=1.0), dataset_meta=SimpleNamespace(root=data))
+    b = syn.batch(2, SIZE, time_steps=2)
+    b["index"] = torch.tensor([7, 2])
+    masks = policy._robot_masks(b, ["wrist", "novel_0"])
+    assert masks.shape == (2, 1, 2, SIZE, SIZE)
+    assert [int(masks[i, 0, 1, :, 0].sum()) for i in range(2)] == [7 + 1, 2 + 1]
+    loss, info = policy.forward(b)
+    assert torch.isfinite(loss) and info["robot_now"] > 0
+    # A dataset without robot masks is refused when the policy is made, in one line.
+    meta = SimpleNamespace(root=tiny_png_dataset, features={})
+    with pytest.raises(GafDataError, match="has_robot_masks is false") as e:
+        GafPolicy(_config(stage="world_model", loss_robot_now=1.0), dataset_meta=meta)
+    assert "\n" not in str(e.value)
+
+
 def test_world_model_stage_starts_at_the_rig_geometry_once():
     torch.manual_seed(0)
     policy = GafPolicy(_config(stage="world_model", prior_plane_height=0.0))

@@ -139,6 +139,10 @@ def test_render_returns_calibration_and_gripper_masks(sim):
     # The fingers are in the wrist image and the hand is visible from the front cameras.
     assert out["wrist"]["mask"].sum() > 50
     assert out["front_left"]["mask"].sum() > 5 and out["front_right"]["mask"].sum() > 5
+    # The robot mask holds the gripper's pixels and, from the front, the arm's links besides.
+    for name in ("front_left", "front_right"):
+        grip, robot = out[name]["mask"], out[name]["robot_mask"]
+        assert robot.dtype == bool and not (grip & ~robot).any() and (robot & ~grip).sum() > grip.sum()
     # Gripper mask pixels project near the projected TCP in a static view.
     cam = out["front_left"]
     uv, _ = project_points(cam["K"], cam["T_cam_from_world"], sim.state()[None, :3])

@@ -113,6 +113,19 @@ def test_cli_round_trip_validates(demos, tmp_path):
     # Gripper masks: the fingers fill part of the wrist view.
     masks = d.masks("wrist", [ep0.start + 5])
     assert 0.01 < masks.mean() < 0.6
+    # Robot masks (every Panda link): they hold the gripper's pixels, and the front cameras see the arm
+    # besides; the front cameras show no robot pixel the robot mask lacks.
+    assert d.meta.has_robot_masks
+    rows = [ep0.start + 5, ep0.stop - 1]
+    for cam in ("front_left", "novel_0"):
+        grip, robot = d.masks(cam, rows), d.robot_masks(cam, rows)
+        assert not (grip & ~robot).any()
+        assert (robot & ~grip).sum() > grip.sum() > 0, cam
+    from gafdata.pairs import FramePairs
+
+    pair = FramePairs(ds)[0]
+    assert pair["robot_masks"].shape == pair["masks"].shape == (2, 7, 128, 128)
+    assert pair["robot_masks"].dtype == pair["masks"].dtype
 
 
 def test_workers_give_the_same_dataset(demos, tmp_path):

@@ -370,7 +370,7 @@ class _Scene:
 
 
 def _render_frames(scene: _Scene, robot: ReplayRobot, cams: list[Any], t_frames: np.ndarray) -> dict[str, np.ndarray]:
-    """Render every camera at every frame time ``t_frames (F,)`` s: ``images``, ``masks``, ``K``,
+    """Render every camera at every frame time ``t_frames (F,)`` s: ``images``, ``masks``, ``robot_masks``, ``K``,
     ``T_cam_from_world`` and ``state`` (shapes in :func:`replay_episode`)."""
     from gafsim.cameras import render
 
@@ -379,6 +379,7 @@ def _render_frames(scene: _Scene, robot: ReplayRobot, cams: list[Any], t_frames:
     out = {
         "images": np.zeros((F, C, H, W, 3), np.uint8),
         "masks": np.zeros((F, C, H, W), bool),
+        "robot_masks": np.zeros((F, C, H, W), bool),
         "K": np.zeros((F, C, 3, 3)),
         "T_cam_from_world": np.zeros((F, C, 4, 4)),
         "state": np.zeros((F, 8)),
@@ -391,6 +392,7 @@ def _render_frames(scene: _Scene, robot: ReplayRobot, cams: list[Any], t_frames:
             e = rendered[cam.name]
             out["images"][f, c_i] = e["image"]
             out["masks"][f, c_i] = e["mask"]
+            out["robot_masks"][f, c_i] = e["robot_mask"]
             out["K"][f, c_i] = e["K"]
             out["T_cam_from_world"][f, c_i] = e["T_cam_from_world"]
     return out
@@ -413,7 +415,8 @@ def replay_episode(
 ) -> dict[str, Any]:
     """Replay one episode and render its cameras.
 
-    Returns ``images (F, C, H, W, 3) uint8``, ``masks (F, C, H, W) bool``, ``K (F, C, 3, 3)``,
+    Returns ``images (F, C, H, W, 3) uint8``, ``masks (F, C, H, W) bool`` (the hand and fingers),
+    ``robot_masks (F, C, H, W) bool`` (every Panda link), ``K (F, C, 3, 3)``,
     ``T_cam_from_world (F, C, 4, 4)``, ``state (F, 8)``, ``action (F, 8)``, ``cameras`` (configs as
     JSON), ``task`` (the instruction) and ``source_id``.
     """
@@ -513,6 +516,7 @@ def _write_episode(writer: Any, ep: dict[str, Any], names: list[str], masks: boo
             action=ep["action"][f],
             task=ep["task"],
             masks={n: ep["masks"][f, i] for i, n in enumerate(names)} if masks else None,
+            robot_masks={n: ep["robot_masks"][f, i] for i, n in enumerate(names)} if masks else None,
         )
         bar.update()
     writer.save_episode(source_id=ep["source_id"])
@@ -533,8 +537,8 @@ def convert_demos(
 ) -> Path:
     """Convert every demo under ``inputs`` into one frame-pair dataset at ``out``.
 
-    ``masks=False`` leaves out the gripper masks (for policies that take every image feature as an
-    input camera, such as LeRobot's ``diffusion``). ``resume=True`` continues the partial an interrupted
+    ``masks=False`` leaves out the gripper and robot masks (for policies that take every image feature as
+    an input camera, such as LeRobot's ``diffusion``). ``resume=True`` continues the partial an interrupted
     run left, skipping the episodes it holds.
     """
     from tqdm import tqdm
@@ -572,6 +576,7 @@ def convert_demos(
         dt_frames=dt_frames or DEFAULT_DT_FRAMES,
         video=video,
         masks=masks,
+        robot_masks=masks,
         robot_type="panda",
         ee_frame=source["ee_link"],
         static_calibration=static_cal,

@@ -108,6 +108,10 @@ class GafConfig(PreTrainedConfig):
             t + dt, the calibration and the gripper mesh, and teach the motion head the gripper's motion.
         loss_gripper_flow, loss_gripper_depth, loss_gripper_future, loss_gripper_now: their weights (flow
             and depth are L1 in m, future and now an MSE over the gripper's pixels at t + dt and at t).
+        loss_robot_now: weight of the current MSE over the whole robot's pixels (arm, hand, fingers) in
+            the target views at t, from the dataset's robot masks (``masks.<cam>`` channel 1, written by
+            the PyBullet converter; ``gafmodel.losses``). Not in the paper; 0 by default; independent of
+            ``motion_supervision``.
         gripper_token: the world model's gripper token (``gafmodel.gripper_motion``, not in the paper):
             ``off`` (every motion from the dense head, the paper), ``images`` or ``images+state`` (one
             rigid motion of the gripper over dt, from the decoder tokens and, with ``+state``, the
@@ -165,6 +169,7 @@ class GafConfig(PreTrainedConfig):
     loss_gripper_depth: float = _LOSS.gripper_depth
     loss_gripper_future: float = _LOSS.gripper_future
     loss_gripper_now: float = _LOSS.gripper_now
+    loss_robot_now: float = _LOSS.robot_now
     gripper_token: str = _WORLD_MODEL.gripper_token
     token_cameras: list[str] = field(default_factory=list)
     loss_gripper_token: float = _LOSS.gripper_token
@@ -264,7 +269,7 @@ class GafConfig(PreTrainedConfig):
             lpips_weight=self.lpips_weight, pyramid=tuple(int(s) for s in self.loss_pyramid),
             motion_supervision=self.motion_supervision, gripper_flow=self.loss_gripper_flow,
             gripper_depth=self.loss_gripper_depth, gripper_future=self.loss_gripper_future,
-            gripper_now=self.loss_gripper_now,
+            gripper_now=self.loss_gripper_now, robot_now=self.loss_robot_now,
             gripper_token=self.loss_gripper_token, gripper_mask=self.loss_gripper_mask,
         )  # fmt: skip
 

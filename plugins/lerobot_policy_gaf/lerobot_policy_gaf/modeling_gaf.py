@@ -19,6 +19,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor
@@ -28,8 +29,10 @@ from gafdata.profile import (
     ACTION_KEY,
     CALIBRATION_KEY,
     STATE_KEY,
+    GafMeta,
     calibration_layout,
     image_key,
+    mask_key,
     unpack_calibration_by_name,
 )
 from gafmodel.distributed import from_rank0
@@ -76,6 +79,16 @@ def _resolve_checkpoint(path: str) -> Path:
         ) from None
 
 
+def _require_robot_masks(root: Path) -> None:
+    """:class:`GafDataError` unless the gaf dataset at ``root`` stores robot masks (``loss_robot_now``)."""
+    meta = GafMeta.read(root)
+    if not meta.has_robot_masks:
+        raise GafDataError(
+            f"{root}: policy.loss_robot_now > 0 needs robot masks, but meta/gaf.json has_robot_masks is false; "
+            "convert the PyBullet demos again with this gafdata (masks on), or set loss_robot_now=0"
+        )
+
+
 def dataset_action_bounds(root: str | Path, horizon: int) -> tuple[list[float], list[float]]:
     """Per-dimension bounds of the refiner's relative actions over every chunk of a gaf dataset.
 
@@ -115,6 +128,12 @@ class GafPolicy(PreTrainedPolicy):
             ft = dataset_meta.features.get(CALIBRATION_KEY, {})
             config.calibration_names = list(ft.get("names") or [])
         config.validate_features()
+        #: The training dataset, where the robot term reads its masks (opened at the first step).
+        self._masks_root: Path | None = None
+        self._masks_dataset: Any = None
+        if config.stage == "world_model" and config.loss_robot_now > 0 and dataset_meta is not None:
+            self._masks_root = Path(dataset_meta.root)
+            _require_robot_masks(self._masks_root)
         self.config: GafConfig = config
         self._layout = calibration_layout(config.calibration_names) if config.calibration_names else {}
         self.gaf: GaussianActionField | None = None
@@ -307,6 +326,8 @@ class GafPolicy(PreTrainedPolicy):
         pad = batch.get(image_key(cfg.world_model_cameras[0]) + "_is_pad")
         future_ok = (~pad[:, 1].bool()) if pad is not None else torch.ones(images.shape[0], dtype=torch.bool)
         future_ok = future_ok.to(pair.targets.device)
+        if cfg.loss_robot_now > 0:
+            pair.robot_masks_targets = self._robot_masks(batch, pair.target_names).to(pair.targets.device)
         # Padded futures (past the episode's end) contribute nothing: neither their render nor their motion.
         g, rendered = render_pair(self.gaf, pair, background, cfg.render_backend, future_ok)
         if self._loss_fn is None:
@@ -316,6 +337,34 @@ class GafPolicy(PreTrainedPolicy):
         info = {k: float(v) for k, v in out.items() if k != "loss"}
         info["future_valid_fraction"] = float(future_ok.float().mean())
         return out["loss"], info
+
+    def _robot_masks(self, batch: dict[str, Tensor], cameras: list[str]) -> Tensor:
+        """The robot's pixels in ``cameras`` at t, ``(B, 1, M, H, W)`` bool: from the batch's mask images
+        (``masks.<cam>``, channel 1) where it has them, else read from the training dataset at the
+        batch's frame ``index`` (LeRobot's processor keeps only ``observation.*``, the action and a few
+        metadata keys, so ``lerobot-train`` batches lack the masks)."""
+        if all(mask_key(c) in batch for c in cameras):
+            per_cam = []
+            for c in cameras:
+                m = batch[mask_key(c)]
+                m = m[:, 0] if m.dim() == 5 else m  # (B, 3, H, W) float in [0, 1], or uint8
+                per_cam.append(m[:, 1] > (0.5 if m.is_floating_point() else 127))
+            return torch.stack(per_cam, 1)[:, None]
+        if self._masks_root is None or "index" not in batch:
+            raise GafDataError(
+                "policy.loss_robot_now > 0 but the batch has neither masks.<cam> nor the frame index of a "
+                "dataset with robot masks: train with lerobot-train on PyBullet demos converted with masks, "
+                "or set loss_robot_now=0"
+            )
+        if self._masks_dataset is None:
+            from gafdata.reader import GafDataset
+
+            self._masks_dataset = GafDataset(self._masks_root)
+        ds = self._masks_dataset
+        index = batch["index"]
+        rows = ds.rows_of(index.reshape(index.shape[0], -1)[:, 0].cpu().numpy())
+        masks = np.stack([ds.robot_masks(c, rows) for c in cameras], 1)  # (B, M, H, W)
+        return torch.from_numpy(masks)[:, None]
 
     def _refiner_inputs(self, batch: dict[str, Tensor]) -> RefinerInputs:
         """Refiner inputs at t: the guidance cameras and the current EE pose and opening."""
