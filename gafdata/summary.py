@@ -25,6 +25,7 @@ def dataset_summary(root: str | Path | GafDataset, dt_frames: int | None = None)
         "episode_length": {"min": min(lengths), "max": max(lengths)} if lengths else None,
         "cameras": [_camera_entry(c) for c in ds.meta.cameras],
         "has_masks": ds.meta.has_masks,
+        "has_robot_masks": ds.meta.has_robot_masks,
         "storage": "video" if any(f.get("dtype") == "video" for f in ds.features.values()) else "image",
         "source": ds.meta.source,
         "world_frame": ds.meta.world_frame,
@@ -50,7 +51,8 @@ def format_summary(s: dict[str, Any]) -> str:
         f"dataset     {s['root']}",
         f"episodes    {s['episodes']}   frames {s['frames']}   pairs {s['pairs']} (dt_frames {s['dt_frames']}"
         + (f" = {s['dt_seconds']:.3g} s)" if s["dt_seconds"] else ")"),
-        f"fps         {s['fps']}   storage {s['storage']}   masks {'yes' if s['has_masks'] else 'no'}",
+        f"fps         {s['fps']}   storage {s['storage']}   masks "
+        + ("gripper and robot" if s.get("has_robot_masks") else "gripper" if s["has_masks"] else "no"),
         f"frames      world {s['world_frame']!r}, end effector {s['ee_frame']!r}",
         "cameras",
     ]

@@ -113,6 +113,9 @@ def test_gripper_mask_round_trip(tiny_png_dataset):
     assert m.dtype == bool and m.shape == (24, 32) and np.array_equal(np.flatnonzero(m.any(1)), [3])
     # Without robot masks their channel repeats the gripper's, and the meta says so.
     assert not ds.meta.has_robot_masks and np.array_equal(ds.robot_masks("wrist", [3])[0], m)
+    from gafdata.summary import dataset_summary, format_summary
+
+    assert "masks gripper\n" in format_summary(dataset_summary(tiny_png_dataset)) + "\n"
 
 
 def test_robot_masks_ride_in_channel_1_and_are_required_per_frame(tmp_path):
@@ -147,6 +150,9 @@ def test_robot_masks_ride_in_channel_1_and_are_required_per_frame(tmp_path):
     assert validate_dataset(out) == []
     ds = GafDataset(out)
     assert ds.meta.has_masks and ds.meta.has_robot_masks
+    from gafdata.summary import dataset_summary, format_summary
+
+    assert "masks gripper and robot" in format_summary(dataset_summary(out))
     np.testing.assert_array_equal(ds.masks("wrist", [3])[0], frames[3]["masks"]["wrist"])
     np.testing.assert_array_equal(ds.robot_masks("wrist", [3])[0], robots[3]["wrist"])
     pair = FramePairs(out, dt_frames=2)[1]
