@@ -13,7 +13,8 @@ import numpy as np
 import torch
 
 from gafdata.errors import GafDataError
-from gafdata.reader import GafDataset, pair_index
+from gafdata.profile import GRIPPER_MASK_CHANNEL, ROBOT_MASK_CHANNEL
+from gafdata.reader import GafDataset, mask_channel, pair_index
 
 __all__ = ["FramePairs", "pair_index"]
 
@@ -85,7 +86,7 @@ class FramePairs(torch.utils.data.Dataset):
         }
         if self.with_masks:
             m = np.stack([d.mask_frames(cam, rows) for cam in self.cameras], axis=1)  # (2, C, H, W, 3)
-            out["masks"] = torch.from_numpy(m[..., 0] > 127)
+            out["masks"] = torch.from_numpy(mask_channel(m, GRIPPER_MASK_CHANNEL))
             if d.meta.has_robot_masks:
-                out["robot_masks"] = torch.from_numpy(m[..., 1] > 127)
+                out["robot_masks"] = torch.from_numpy(mask_channel(m, ROBOT_MASK_CHANNEL))
         return out

@@ -45,6 +45,7 @@ __all__ = [
     "DEFAULT_DT_FRAMES",
     "DISTORTION_MODELS",
     "GAF_META_FILE",
+    "GRIPPER_MASK_CHANNEL",
     "IMAGE_KEY_PREFIX",
     "K_VALUES",
     "MASK_KEY_PREFIX",
@@ -54,6 +55,7 @@ __all__ = [
     "PROFILE_NAME",
     "PROFILE_VERSION",
     "PROFILE_VERSIONS",
+    "ROBOT_MASK_CHANNEL",
     "STATE_KEY",
     "CameraSpec",
     "GafMeta",
@@ -83,6 +85,9 @@ DEFAULT_DT_FRAMES = 8
 
 IMAGE_KEY_PREFIX = "observation.images."
 MASK_KEY_PREFIX = "masks."
+#: Channels of a stored mask image ``uint8 (H, W, 3)``: the gripper in channel 0 (and 2), the whole robot
+#: in channel 1 where ``meta/gaf.json`` has ``has_robot_masks`` (else the gripper again). 0 or 255.
+GRIPPER_MASK_CHANNEL, ROBOT_MASK_CHANNEL = 0, 1
 CALIBRATION_KEY = "observation.calibration"
 STATE_KEY = "observation.state"
 ACTION_KEY = "action"

@@ -23,6 +23,8 @@ from gafdata.errors import GafDataError, NotADatasetError, ProfileError, parse_p
 from gafdata.profile import (
     ACTION_KEY,
     CALIBRATION_KEY,
+    GRIPPER_MASK_CHANNEL,
+    ROBOT_MASK_CHANNEL,
     STATE_KEY,
     GafMeta,
     image_key,
@@ -56,6 +58,11 @@ class Episode:
     video_from_timestamp: dict[str, float]
     video_file: dict[str, str]
     data_file: str = ""
+
+
+def mask_channel(frames: np.ndarray, channel: int) -> np.ndarray:
+    """``bool (..., H, W)``: one channel of stored mask images ``uint8 (..., H, W, 3)`` (0 or 255)."""
+    return frames[..., channel] > 127
 
 
 def partial_conversion_problem(root: Path) -> str | None:
@@ -309,15 +316,15 @@ class GafDataset:
 
     def masks(self, camera: str, rows: np.ndarray | list[int]) -> np.ndarray:
         """Gripper masks ``bool (n, H, W)`` of one camera at global rows ``rows``."""
-        return self.mask_frames(camera, rows)[..., 0] > 127
+        return mask_channel(self.mask_frames(camera, rows), GRIPPER_MASK_CHANNEL)
 
     def robot_masks(self, camera: str, rows: np.ndarray | list[int]) -> np.ndarray:
         """Masks of the whole robot ``bool (n, H, W)`` (arm, hand and fingers) of one camera at ``rows``."""
-        return self.mask_frames(camera, rows)[..., 1] > 127
+        return mask_channel(self.mask_frames(camera, rows), ROBOT_MASK_CHANNEL)
 
     def mask_frames(self, camera: str, rows: np.ndarray | list[int]) -> np.ndarray:
-        """The stored mask images ``uint8 (n, H, W, 3)`` of one camera at ``rows``: the gripper in channels
-        0 and 2, the whole robot in channel 1 where ``meta.has_robot_masks`` (else the gripper again)."""
+        """The stored mask images ``uint8 (n, H, W, 3)`` of one camera at ``rows`` (channels:
+        :data:`~gafdata.profile.GRIPPER_MASK_CHANNEL`, :data:`~gafdata.profile.ROBOT_MASK_CHANNEL`)."""
         if not self.meta.has_masks:
             raise GafDataError(f"{self.root}: stores no masks (meta/gaf.json has_masks is false)")
         return self._frames(mask_key(camera), np.atleast_1d(np.asarray(rows)))

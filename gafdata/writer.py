@@ -40,6 +40,7 @@ from gafdata.profile import (
     DEFAULT_DT_FRAMES,
     POSE_DIM,
     POSE_NAMES,
+    ROBOT_MASK_CHANNEL,
     STATE_KEY,
     CameraSpec,
     GafMeta,
@@ -680,8 +681,8 @@ class FramePairWriter:
     def _mask_images(
         self, masks: Mapping[str, np.ndarray] | None, robot_masks: Mapping[str, np.ndarray] | None = None
     ) -> dict[str, np.ndarray]:
-        """The frame's mask features: per camera ``uint8 (H, W, 3)`` of 0 or 255, the gripper in channels 0
-        and 2 and, with robot masks, the whole robot in channel 1 (else the gripper in all three)."""
+        """The frame's mask features: per camera ``uint8 (H, W, 3)`` of 0 or 255, the gripper in every
+        channel but, with robot masks, :data:`~gafdata.profile.ROBOT_MASK_CHANNEL`, the whole robot."""
         if masks is None:
             raise ConversionError("this dataset stores gripper masks: pass masks= for every frame")
         if self.meta.has_robot_masks and robot_masks is None:
@@ -694,7 +695,7 @@ class FramePairWriter:
             img = np.repeat((m * 255)[..., None], 3, -1)
             if self.meta.has_robot_masks:
                 assert robot_masks is not None
-                img[..., 1] = self._one_mask(cam.name, "robot mask", robot_masks, shape) * 255
+                img[..., ROBOT_MASK_CHANNEL] = self._one_mask(cam.name, "robot mask", robot_masks, shape) * 255
             out[mask_key(cam.name)] = img
         return out
 

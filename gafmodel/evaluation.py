@@ -250,14 +250,18 @@ def gripper_gain(rows: Sequence[dict[str, Any]], n_boot: int = 10_000, seed: int
         return None
     gains = [r["psnr_future_gripper"] - r["psnr_future_gripper_static"] for r in ok]
     episodes = [r["episode"] for r in ok]
-    mean, lo_p, hi_p = cluster_bootstrap_mean(gains, list(range(len(gains))), n_boot, seed)
-    _, lo_e, hi_e = cluster_bootstrap_mean(gains, episodes, n_boot, seed)
     per_ep = {str(e): float(np.mean([g for g, x in zip(gains, episodes, strict=True) if x == e]))
               for e in sorted(set(episodes))}  # fmt: skip
-    return {
-        "mean": mean, "ci95_pairs": [lo_p, hi_p], "ci95_episodes": [lo_e, hi_e], "episodes": per_ep,
-        "below_zero": int(sum(g < 0 for g in gains)), "n": len(gains),
-    }  # fmt: skip
+    return {**_paired_summary(gains, episodes, n_boot, seed), "episodes": per_ep}
+
+
+def _paired_summary(diffs: Sequence[float], episodes: Sequence[Any], n_boot: int, seed: int) -> dict[str, Any]:
+    """``{"mean", "ci95_pairs", "ci95_episodes", "below_zero", "n"}`` of per-pair differences ``diffs``:
+    95 % bootstraps resampling pairs and whole ``episodes`` (one per difference)."""
+    mean, lo_p, hi_p = cluster_bootstrap_mean(diffs, list(range(len(diffs))), n_boot, seed)
+    _, lo_e, hi_e = cluster_bootstrap_mean(diffs, episodes, n_boot, seed)
+    return {"mean": mean, "ci95_pairs": [lo_p, hi_p], "ci95_episodes": [lo_e, hi_e],
+            "below_zero": int(sum(d < 0 for d in diffs)), "n": len(diffs)}  # fmt: skip
 
 
 def paired_difference(
@@ -277,12 +281,7 @@ def paired_difference(
         if a.get(key) is not None and b.get(key) is not None:
             diffs.append(a[key] - b[key])
             episodes.append(a["episode"])
-    if not diffs:
-        return None
-    mean, lo_p, hi_p = cluster_bootstrap_mean(diffs, list(range(len(diffs))), n_boot, seed)
-    _, lo_e, hi_e = cluster_bootstrap_mean(diffs, episodes, n_boot, seed)
-    return {"mean": mean, "ci95_pairs": [lo_p, hi_p], "ci95_episodes": [lo_e, hi_e],
-            "below_zero": int(sum(d < 0 for d in diffs)), "n": len(diffs)}  # fmt: skip
+    return _paired_summary(diffs, episodes, n_boot, seed) if diffs else None
 
 
 @torch.no_grad()

@@ -28,6 +28,7 @@ from gafdata.errors import GafDataError
 from gafdata.profile import (
     ACTION_KEY,
     CALIBRATION_KEY,
+    ROBOT_MASK_CHANNEL,
     STATE_KEY,
     GafMeta,
     calibration_layout,
@@ -348,7 +349,7 @@ class GafPolicy(PreTrainedPolicy):
             for c in cameras:
                 m = batch[mask_key(c)]
                 m = m[:, 0] if m.dim() == 5 else m  # (B, 3, H, W) float in [0, 1], or uint8
-                per_cam.append(m[:, 1] > (0.5 if m.is_floating_point() else 127))
+                per_cam.append(m[:, ROBOT_MASK_CHANNEL] > (0.5 if m.is_floating_point() else 127))
             return torch.stack(per_cam, 1)[:, None]
         if self._masks_root is None or "index" not in batch:
             raise GafDataError(
