@@ -111,7 +111,7 @@ def _tasks(root: Path) -> list[str]:
 def dataset_card_context(root: str | Path, repo_id: str) -> dict[str, Any]:
     """The numbers and descriptions a dataset card shows, read from the dataset at ``root``."""
     from gafdata.reader import GafDataset
-    from gafdata.summary import dataset_summary
+    from gafdata.summary import dataset_summary, depth_text
 
     root = Path(root)
     ds = GafDataset(root)
@@ -153,7 +153,8 @@ def dataset_card_context(root: str | Path, repo_id: str) -> dict[str, Any]:
         "dt_seconds": f"{dt_s:.4g}" if dt_s is not None else "?",
         "episode_length": f"{length['min']} to {length['max']}" if length else "-",
         "storage": _storage_text(ds.features) if s["storage"] == "video" else "lossless PNG images",
-        "masks": "yes" if s["has_masks"] else "no",
+        "masks": "gripper and robot" if s["has_robot_masks"] else "gripper" if s["has_masks"] else "no",
+        "depth": depth_text(s["depth_cameras"], len(s["cameras"])),
         "robot_type": info.get("robot_type") or "not recorded",
         "size": _human_bytes(_dataset_bytes(root)),
         "cameras": cameras,

@@ -59,6 +59,15 @@ def add_loss_arguments(ap: argparse.ArgumentParser) -> None:
         "--robot-now", type=float, default=r,
         help=f"robot-masked current MSE weight (needs a dataset with robot masks; default {r})",
     )  # fmt: skip
+    dw, rw = _DEFAULT.depth, _DEFAULT.depth_render
+    ap.add_argument(
+        "--depth", type=float, default=dw,
+        help=f"weight of the input views' Gaussians against their depth maps (needs depth.<cam>; default {dw})",
+    )  # fmt: skip
+    ap.add_argument(
+        "--depth-render", type=float, default=rw,
+        help=f"weight of the targets' rendered depth at t and t+dt (needs depth.<cam>; default {rw})",
+    )  # fmt: skip
     ap.add_argument("--paper-loss", action="store_true", help="no motion supervision: the paper's loss only")
     tw, mw = _DEFAULT.gripper_token, _DEFAULT.gripper_mask
     ap.add_argument(
@@ -69,6 +78,18 @@ def add_loss_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--gripper-mask-weight", type=float, default=mw, help=f"gripper mask BCE weight (default {mw})")
 
 
+def loss_data_problem(args: argparse.Namespace, sample: dict, where: str) -> str | None:
+    """Why :func:`add_loss_arguments`' weights cannot train on ``sample`` (a pair of ``where``), or None:
+    the depth terms need its ``depth``, the robot term its ``robot_masks``."""
+    if (args.depth > 0 or args.depth_render > 0) and "depth" not in sample:
+        return (f"{where}: --depth / --depth-render need depth maps of every camera (depth.<cam>); convert the "
+                "PyBullet demos again with this gafdata, or set both to 0")  # fmt: skip
+    if args.robot_now > 0 and "robot_masks" not in sample:
+        return (f"{where}: --robot-now needs robot masks (meta/gaf.json has_robot_masks); convert the "
+                "PyBullet demos again with this gafdata, or set it to 0")  # fmt: skip
+    return None
+
+
 def loss_config(args: argparse.Namespace, motion_supervision: bool = True) -> WorldModelLossConfig:
     """The loss of :func:`add_start_arguments`' ``--pyramid``, :func:`add_loss_arguments`' weights and
     ``--lpips-weight``; no motion supervision with ``--paper-loss`` or ``motion_supervision=False``
@@ -77,7 +98,7 @@ def loss_config(args: argparse.Namespace, motion_supervision: bool = True) -> Wo
         lpips_weight=args.lpips_weight, pyramid=tuple(args.pyramid),
         motion_supervision=motion_supervision and not args.paper_loss,
         gripper_flow=args.gripper_flow, gripper_depth=args.gripper_depth, gripper_future=args.gripper_future,
-        gripper_now=args.gripper_now, robot_now=args.robot_now,
+        gripper_now=args.gripper_now, robot_now=args.robot_now, depth=args.depth, depth_render=args.depth_render,
         gripper_token=args.gripper_token_weight, gripper_mask=args.gripper_mask_weight,
     )  # fmt: skip
 

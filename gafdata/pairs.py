@@ -31,6 +31,8 @@ class FramePairs(torch.utils.data.Dataset):
     - ``masks``: bool ``(2, C, H, W)`` gripper pixels, only when the dataset stores masks.
     - ``robot_masks``: bool ``(2, C, H, W)`` pixels of the whole robot (arm, hand, fingers), only when the
       dataset stores them (``meta.has_robot_masks``: PyBullet demos converted by this version).
+    - ``depth``: float32 ``(2, C, H, W)`` camera z (m; 0 without a return), only when the dataset stores
+      depth maps of every camera selected (``depth.<cam>``) and ``with_depth``.
     - ``episode_index``, ``frame_index`` (of t), ``index`` (global index of t): int64 scalars.
 
     All cameras selected must share one image size.
@@ -43,6 +45,7 @@ class FramePairs(torch.utils.data.Dataset):
         cameras: Sequence[str] | None = None,
         action_chunk: int | None = None,
         with_masks: bool = True,
+        with_depth: bool = True,
     ):
         self.data = root if isinstance(root, GafDataset) else GafDataset(root)
         meta = self.data.meta
@@ -61,6 +64,7 @@ class FramePairs(torch.utils.data.Dataset):
                 "select cameras of one size with cameras=[...]"
             )
         self.with_masks = bool(with_masks and meta.has_masks)
+        self.with_depth = bool(with_depth) and all(c in self.data.depth_cameras for c in self.cameras)
         self.starts = pair_index(self.data.episodes, self.dt_frames, self.action_chunk)
 
     def __len__(self) -> int:
@@ -89,4 +93,6 @@ class FramePairs(torch.utils.data.Dataset):
             out["masks"] = torch.from_numpy(mask_channel(m, GRIPPER_MASK_CHANNEL))
             if d.meta.has_robot_masks:
                 out["robot_masks"] = torch.from_numpy(mask_channel(m, ROBOT_MASK_CHANNEL))
+        if self.with_depth:
+            out["depth"] = torch.from_numpy(np.stack([d.depth(cam, rows) for cam in self.cameras], axis=1))
         return out

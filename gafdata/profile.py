@@ -85,6 +85,10 @@ DEFAULT_DT_FRAMES = 8
 
 IMAGE_KEY_PREFIX = "observation.images."
 MASK_KEY_PREFIX = "masks."
+DEPTH_KEY_PREFIX = "depth."
+#: Unit of a stored depth map (its feature's ``info["gaf.depth_unit"]``): ``uint16`` millimetres, 0 where
+#: the sensor has no return. LeRobot's own marker ``info["is_depth_map"]`` is set beside it.
+DEPTH_UNIT_KEY, DEPTH_MM = "gaf.depth_unit", "mm"
 #: Channels of a stored mask image ``uint8 (H, W, 3)``: the gripper in channel 0 (and 2), the whole robot
 #: in channel 1 where ``meta/gaf.json`` has ``has_robot_masks`` (else the gripper again). 0 or 255.
 GRIPPER_MASK_CHANNEL, ROBOT_MASK_CHANNEL = 0, 1
@@ -108,6 +112,22 @@ def image_key(camera: str) -> str:
 def mask_key(camera: str) -> str:
     """The dataset feature key of a camera's gripper mask (image storage, outside ``observation.``)."""
     return MASK_KEY_PREFIX + camera
+
+
+def depth_key(camera: str) -> str:
+    """The dataset feature key of a camera's depth map (lossless image storage, ``uint16 (H, W, 1)`` mm,
+    outside ``observation.``: a training target, not a policy input)."""
+    return DEPTH_KEY_PREFIX + camera
+
+
+def depth_feature(width: int, height: int, unit: str = DEPTH_MM) -> dict[str, Any]:
+    """The LeRobot feature of a depth map ``(height, width, 1)`` stored as an image in ``unit``."""
+    return {
+        "dtype": "image",
+        "shape": (int(height), int(width), 1),
+        "names": ["height", "width", "channels"],
+        "info": {"is_depth_map": True, DEPTH_UNIT_KEY: unit},
+    }
 
 
 def split_pose8[ArrayT](pose8: ArrayT) -> tuple[ArrayT, ArrayT, ArrayT]:

@@ -23,10 +23,13 @@ from gafdata.errors import GafDataError, NotADatasetError, ProfileError, parse_p
 from gafdata.profile import (
     ACTION_KEY,
     CALIBRATION_KEY,
+    DEPTH_MM,
+    DEPTH_UNIT_KEY,
     GRIPPER_MASK_CHANNEL,
     ROBOT_MASK_CHANNEL,
     STATE_KEY,
     GafMeta,
+    depth_key,
     image_key,
     mask_key,
     unpack_calibration,
@@ -310,6 +313,16 @@ class GafDataset:
         except KeyError as e:
             raise GafDataError(f"{self.root}: no frame with index {e.args[0]}") from None
 
+    def later_rows(self, rows: np.ndarray | list[int], frames: int) -> tuple[np.ndarray, np.ndarray]:
+        """The global rows ``frames`` frames after ``rows`` in the same episode ``(n,)``, and whether each
+        exists ``bool (n,)`` (past the episode's end the row is ``rows`` itself)."""
+        rows = np.atleast_1d(np.asarray(rows, np.int64))
+        later = np.minimum(rows + int(frames), len(self.index) - 1)
+        ok = (self.episode_index[later] == self.episode_index[rows]) & (
+            self.frame_index[later] == self.frame_index[rows] + int(frames)
+        )
+        return np.where(ok, later, rows), ok
+
     def images(self, camera: str, rows: np.ndarray | list[int]) -> np.ndarray:
         """RGB frames ``uint8 (n, H, W, 3)`` of one camera at global rows ``rows``."""
         return self._frames(image_key(camera), np.atleast_1d(np.asarray(rows)))
@@ -329,6 +342,30 @@ class GafDataset:
             raise GafDataError(f"{self.root}: stores no masks (meta/gaf.json has_masks is false)")
         return self._frames(mask_key(camera), np.atleast_1d(np.asarray(rows)))
 
+    @property
+    def depth_cameras(self) -> list[str]:
+        """Cameras with a stored depth map (``depth.<cam>``, in the dataset's camera order)."""
+        return [c.name for c in self.meta.cameras if depth_key(c.name) in self.features]
+
+    def depth(self, camera: str, rows: np.ndarray | list[int]) -> np.ndarray:
+        """Depth maps ``float32 (n, H, W)`` of one camera at global rows ``rows``: the OpenCV camera z (m)
+        of each pixel, 0 where the sensor has no return."""
+        key = depth_key(camera)
+        ft = self.features.get(key)
+        if ft is None:
+            raise GafDataError(
+                f"{self.root}: camera {camera!r} has no depth map ({key}); cameras with depth: "
+                f"{self.depth_cameras or 'none'}"
+            )
+        unit = (ft.get("info") or {}).get(DEPTH_UNIT_KEY)
+        frames = self._png_frames(key, np.atleast_1d(np.asarray(rows)), colour=False)
+        if unit == DEPTH_MM and frames.dtype == np.uint16:
+            return frames.astype(np.float32) / 1000.0
+        raise GafDataError(
+            f"{self.root}: {key} is stored as {frames.dtype} in {unit!r}; this reader takes uint16 "
+            f"{DEPTH_MM!r} depth (reconvert with this gafdata)"
+        )
+
     def _frames(self, key: str, rows: np.ndarray) -> np.ndarray:
         ft = self.features.get(key)
         if ft is None:
@@ -337,7 +374,9 @@ class GafDataset:
             return self._video_frames(key, rows)
         return self._png_frames(key, rows)
 
-    def _png_frames(self, key: str, rows: np.ndarray) -> np.ndarray:
+    def _png_frames(self, key: str, rows: np.ndarray, colour: bool = True) -> np.ndarray:
+        """Stored images of ``key`` at ``rows``: RGB ``uint8 (n, H, W, 3)``, or with ``colour=False`` the
+        single channel as stored ``(n, H, W)`` (depth maps: ``uint16``)."""
         import cv2
 
         out = []
@@ -347,10 +386,11 @@ class GafDataset:
             data = cell.get("bytes") if isinstance(cell, dict) else None
             if data is None and isinstance(cell, dict) and cell.get("path"):
                 data = (self.root / cell["path"]).read_bytes()
-            img = cv2.imdecode(np.frombuffer(data or b"", np.uint8), cv2.IMREAD_COLOR) if data else None
-            if img is None:
+            flag = cv2.IMREAD_COLOR if colour else cv2.IMREAD_UNCHANGED
+            img = cv2.imdecode(np.frombuffer(data or b"", np.uint8), flag) if data else None
+            if img is None or (not colour and img.ndim != 2):
                 raise GafDataError(f"{self.root}: {key} row {int(self.index[r])}: image cannot be decoded")
-            out.append(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+            out.append(cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if colour else img)
         return np.stack(out)
 
     def _video_frames(self, key: str, rows: np.ndarray) -> np.ndarray:

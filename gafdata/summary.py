@@ -26,6 +26,7 @@ def dataset_summary(root: str | Path | GafDataset, dt_frames: int | None = None)
         "cameras": [_camera_entry(c) for c in ds.meta.cameras],
         "has_masks": ds.meta.has_masks,
         "has_robot_masks": ds.meta.has_robot_masks,
+        "depth_cameras": ds.depth_cameras,
         "storage": "video" if any(f.get("dtype") == "video" for f in ds.features.values()) else "image",
         "source": ds.meta.source,
         "world_frame": ds.meta.world_frame,
@@ -45,6 +46,13 @@ def _camera_entry(cam: CameraSpec) -> dict[str, Any]:
     return {**cam.to_json(), "distortion": distortion}
 
 
+def depth_text(depth_cameras: list[str], n_cameras: int) -> str:
+    """``all cameras``, ``no`` or the names of the cameras with depth maps."""
+    if not depth_cameras:
+        return "no"
+    return "all cameras" if len(depth_cameras) == n_cameras else ", ".join(depth_cameras)
+
+
 def format_summary(s: dict[str, Any]) -> str:
     """The human-readable form of :func:`dataset_summary`."""
     lines = [
@@ -52,7 +60,8 @@ def format_summary(s: dict[str, Any]) -> str:
         f"episodes    {s['episodes']}   frames {s['frames']}   pairs {s['pairs']} (dt_frames {s['dt_frames']}"
         + (f" = {s['dt_seconds']:.3g} s)" if s["dt_seconds"] else ")"),
         f"fps         {s['fps']}   storage {s['storage']}   masks "
-        + ("gripper and robot" if s.get("has_robot_masks") else "gripper" if s["has_masks"] else "no"),
+        + ("gripper and robot" if s.get("has_robot_masks") else "gripper" if s["has_masks"] else "no")
+        + f"   depth {depth_text(s.get('depth_cameras') or [], len(s['cameras']))}",
         f"frames      world {s['world_frame']!r}, end effector {s['ee_frame']!r}",
         "cameras",
     ]

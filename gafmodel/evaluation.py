@@ -16,14 +16,16 @@ import torch
 
 from gafmodel import geometry as geo
 from gafmodel.chunk_metrics import cluster_bootstrap_mean
+from gafmodel.depth_supervision import depth_points, expected_depth
 from gafmodel.init_action import init_action
 from gafmodel.metrics import image_metrics, mean_metrics, psnr
 from gafmodel.motion_supervision import pair_gripper_targets
 from gafmodel.world_model import (
     DEFAULT_INPUT_CAMERAS,
     GaussianActionField,
+    Gaussians,
     PairBatch,
-    render_targets,
+    render_targets_with_depth,
     split_pair,
 )
 
@@ -53,8 +55,9 @@ def evaluate_pairs(
     lpips_net: torch.nn.Module | None,
     n_steps: int = 8,
     input_cameras: Sequence[str] | None = None,
-) -> tuple[dict[str, Any], list[dict[str, Any]], tuple[PairBatch, torch.Tensor] | None]:
-    """Mean and per-pair metrics on ``samples``; also the first pair's batch and renders (for a picture).
+) -> tuple[dict[str, Any], list[dict[str, Any]], tuple[PairBatch, torch.Tensor, int, torch.Tensor] | None]:
+    """Mean and per-pair metrics on ``samples``; also the first pair's batch, renders, index 0 and the
+    renders' expected depth (0 where uncovered): :func:`save_picture`'s arguments.
 
     ``input_cameras`` default to :data:`gafmodel.world_model.DEFAULT_INPUT_CAMERAS`; targets are the rest.
     """
@@ -68,7 +71,7 @@ def evaluate_pairs(
             token_cameras=model.config.token_cameras,
         )
         g = model.predict(batch)
-        rendered, _ = render_targets(g, batch, background=WHITE)
+        rendered, alpha, depth = render_targets_with_depth(g, batch, background=WHITE)
         rendered = rendered.clamp(0, 1)
         row: dict[str, Any] = {"episode": int(s["episode_index"]), "frame": int(s["frame_index"])}
         for i, when in enumerate(("now", "future")):
@@ -98,6 +101,8 @@ def evaluate_pairs(
             if int(arm[:, 1].sum()) > 0:
                 row["psnr_future_arm"] = masked_psnr(rendered[:, 1], batch.targets[:, 1], arm[:, 1])
                 row["psnr_future_arm_static"] = masked_psnr(static, batch.targets[:, 1], arm[:, 1])
+        if batch.depth_targets is not None:
+            row.update(depth_metrics(g, batch, alpha, depth, arm))
         # Init action vs the recorded end-effector motion, from the gripper's pixels as a rollout finds
         # them (the mesh at the current pose; the dataset's masks when there is no state).
         mask_in = None
@@ -128,7 +133,7 @@ def evaluate_pairs(
         for j, name in enumerate(batch.target_names):
             per_cam.setdefault(name, []).append(p[:, j])
         if first is None:
-            first = (batch, rendered)
+            first = (batch, rendered, 0, expected_depth(depth, alpha))
     keys = sorted({k for r in rows for k in r if k not in ("episode", "frame")})
     mean = mean_metrics([{k: r.get(k) for k in keys} for r in rows])
     mean["psnr_per_camera"] = {  # type: ignore[assignment]
@@ -136,6 +141,46 @@ def evaluate_pairs(
         for name, v in per_cam.items()
     }
     return mean, rows, first
+
+
+def depth_metrics(
+    g: Gaussians, batch: PairBatch, alpha: torch.Tensor, depth: torch.Tensor, arm: torch.Tensor | None
+) -> dict[str, float]:
+    """Geometry of one pair against its depth maps (``batch.depth_targets``, ``depth_inputs``; m):
+
+    - ``depth_mm_now`` / ``depth_mm_future``: the mean absolute error (mm) of the rendered expected
+      depth (``depth / alpha``, both ``(B, 2, M, H, W)``) over the target pixels with a depth and
+      ``alpha > 0.5``, at t and t + dt; ``depth_mm_now_arm`` / ``depth_mm_future_arm`` over the arm's
+      pixels (``arm (B, 2, M, H, W)``) among them;
+    - ``covered_now``: the fraction of target pixels with a depth at t that the render covers
+      (``alpha > 0.5``); ``floaters_now``: the fraction of those without one (the background) that it
+      covers all the same;
+    - ``inputs_point_mm``: the mean distance (mm) of the Gaussians at t from their pixel's surface point
+      (:func:`gafmodel.depth_supervision.depth_points`), over input pixels with a depth.
+    Figures without a pixel to average over are left out."""
+    target = batch.depth_targets
+    assert target is not None
+    out: dict[str, float] = {}
+    covered = alpha > 0.5
+    has = target > 0
+    err = (expected_depth(depth, alpha) - target).abs() * 1e3  # read where covered only
+    for i, when in enumerate(("now", "future")):
+        regions = {"": has[:, i] & covered[:, i]}
+        if arm is not None:
+            regions["_arm"] = regions[""] & arm[:, i]
+        for name, m in regions.items():
+            if int(m.sum()) > 0:
+                out[f"depth_mm_{when}{name}"] = float(err[:, i][m].mean())
+    if int(has[:, 0].sum()) > 0:
+        out["covered_now"] = float(covered[:, 0][has[:, 0]].float().mean())
+    if int((~has[:, 0]).sum()) > 0:
+        out["floaters_now"] = float(covered[:, 0][~has[:, 0]].float().mean())
+    if batch.depth_inputs is not None and batch.depth_inputs.shape[-2:] == (g.height, g.width):
+        points = depth_points(batch.depth_inputs, batch.K_inputs, batch.T_cam_from_world_inputs)
+        valid = batch.depth_inputs.flatten(1) > 0
+        if int(valid.sum()) > 0:
+            out["inputs_point_mm"] = float((g.means - points).norm(dim=-1)[valid].mean() * 1e3)
+    return out
 
 
 def arm_masks(
@@ -160,23 +205,52 @@ def masked_psnr(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) ->
     return -10.0 * float(np.log10(max(mse, 1e-10)))
 
 
-def save_picture(path: str | Path, batch: PairBatch, rendered: torch.Tensor, index: int = 0) -> Path:
-    """PNG grid: rows target now / rendered now / target future / rendered future; columns = targets."""
+#: The range (m) of :func:`depth_image`'s grey ramp: near is white, far black.
+DEPTH_PICTURE_RANGE = (0.3, 2.0)
+
+
+def depth_image(depth: torch.Tensor) -> np.ndarray:
+    """``uint8 (H, W, 3)`` of a depth map ``(H, W)`` (m): grey from white (near) to black (far) over
+    :data:`DEPTH_PICTURE_RANGE`, pale blue where it is 0 (no return, or not covered by the render)."""
+    near, far = DEPTH_PICTURE_RANGE
+    d = depth.detach().cpu().numpy()
+    grey = (1 - np.clip((d - near) / (far - near), 0, 1)) * 255
+    out = np.repeat(grey[..., None], 3, -1)
+    out[d <= 0] = (170, 200, 255)
+    return out.round().astype(np.uint8)
+
+
+def save_picture(
+    path: str | Path, batch: PairBatch, rendered: torch.Tensor, index: int = 0,
+    rendered_depth: torch.Tensor | None = None,
+) -> Path:  # fmt: skip
+    """PNG grid: rows target now / rendered now / target future / rendered future; columns = targets.
+    With ``rendered_depth (B, 2, M, H, W)`` (the renders' expected depth, m, 0 where uncovered) and the
+    batch's ``depth_targets``, four more rows: the depth maps and the rendered depth (:func:`depth_image`)."""
     from PIL import Image, ImageDraw
 
     t, r = batch.targets[index], rendered[index]  # (2, M, 3, H, W)
-    rows = [t[0], r[0], t[1], r[1]]
-    labels = ["target t", "render t", "target t+dt", "render t+dt"]
-    M, _, H, W = t[0].shape
-    pad_left, pad_top = 90, 16
-    canvas = Image.new("RGB", (pad_left + M * W, pad_top + 4 * H), "white")
+
+    def rgb(x: torch.Tensor) -> np.ndarray:
+        return (x.permute(1, 2, 0).clamp(0, 1).cpu().numpy() * 255).round().astype(np.uint8)
+
+    M = t.shape[1]
+    colour = (("target t", t[0]), ("render t", r[0]), ("target t+dt", t[1]), ("render t+dt", r[1]))
+    rows = [(label, [rgb(x[j]) for j in range(M)]) for label, x in colour]
+    if rendered_depth is not None and batch.depth_targets is not None:
+        dt, dr = batch.depth_targets[index], rendered_depth[index]
+        for label, x in (("depth t", dt[0]), ("render depth t", dr[0]), ("depth t+dt", dt[1]),
+                         ("render depth t+dt", dr[1])):  # fmt: skip
+            rows.append((label, [depth_image(x[j]) for j in range(M)]))
+    H, W = t.shape[-2:]
+    pad_left, pad_top = 110, 16
+    canvas = Image.new("RGB", (pad_left + M * W, pad_top + len(rows) * H), "white")
     draw = ImageDraw.Draw(canvas)
     for j, name in enumerate(batch.target_names):
         draw.text((pad_left + j * W + 3, 2), name, fill="black")
-    for i, (row, label) in enumerate(zip(rows, labels, strict=True)):
+    for i, (label, images) in enumerate(rows):
         draw.text((4, pad_top + i * H + H // 2 - 6), label, fill="black")
-        for j in range(M):
-            arr = (row[j].permute(1, 2, 0).clamp(0, 1).cpu().numpy() * 255).round().astype(np.uint8)
+        for j, arr in enumerate(images):
             canvas.paste(Image.fromarray(arr), (pad_left + j * W, pad_top + i * H))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -292,16 +366,18 @@ def save_model_renders(
     out_dir: str | Path,
     n_pictures: int = 2,
 ) -> tuple[list[Path], dict[str, Any]]:
-    """Pictures of ``model``'s rendered vs target views (current and future) for ``n_pictures`` pairs
-    spread over ``pairs`` (inputs: ``input_cameras`` at t), and their PSNR / SSIM."""
+    """Pictures of ``model``'s rendered vs target views (current and future; with the pairs' depth maps,
+    the rendered depth too) for ``n_pictures`` pairs spread over ``pairs`` (inputs: ``input_cameras``
+    at t), and their PSNR / SSIM."""
     idx = pair_subset(len(pairs), n_pictures)
     samples = [pairs[i] for i in idx]
     mean, rows, _ = evaluate_pairs(model, samples, pairs.cameras, None, input_cameras=input_cameras)
     paths = []
     for s, row in zip(samples, rows, strict=True):
         batch = split_pair(as_float(s), pairs.cameras, input_cameras, token_cameras=model.config.token_cameras)
-        rendered, _ = render_targets(model.predict(batch), batch, background=WHITE)
+        rendered, alpha, depth = render_targets_with_depth(model.predict(batch), batch, background=WHITE)
+        expected = expected_depth(depth, alpha)
         name = f"episode{row['episode']:03d}_frame{row['frame']:04d}.png"
-        paths.append(save_picture(Path(out_dir) / name, batch, rendered.clamp(0, 1)))
+        paths.append(save_picture(Path(out_dir) / name, batch, rendered.clamp(0, 1), rendered_depth=expected))
     metrics = {f"{m}_{w}": mean.get(f"{m}_{w}") for m in ("psnr", "ssim") for w in ("now", "future")}
     return paths, metrics

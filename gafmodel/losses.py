@@ -20,6 +20,10 @@ whole robot's pixels (arm, hand and fingers) in the target views at t, from the 
 (``gafdata`` ``robot_masks``, PyBullet's segmentation). The arm's links are thin and a few per cent of
 every image, and neither the gripper terms nor the mesh cover them: without it the arm renders as a
 faint smear. It needs no end-effector state.
+
+Depth terms (not in the paper; 0 by default): ``depth_weight`` and ``depth_render_weight`` add the
+terms of :mod:`gafmodel.depth_supervision` (the input views' Gaussians against their depth maps at t;
+the targets' rendered depth at t and t + dt), from a dataset's depth maps (``depth.<cam>``).
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from gafmodel.depth_supervision import DepthSupervision, point_map_loss, rendered_depth_loss
 from gafmodel.motion_supervision import (
     GripperTargets,
     gripper_depth_loss,
@@ -136,7 +141,8 @@ class GafLoss(nn.Module):
     ``mse_future``, ``lpips_now``, ``lpips_future`` (absent without LPIPS) and ``far``, detached; with
     gripper targets also ``gripper_flow`` (m), ``gripper_depth`` (m), ``gripper_future`` and
     ``gripper_now`` (MSE), each
-    computed (and reported) only when its weight is positive; ``robot_now`` (MSE) likewise.
+    computed (and reported) only when its weight is positive; ``robot_now`` (MSE), ``depth`` and
+    ``depth_render`` (m) likewise.
 
     Args:
         lpips_weight: lambda (paper 0.05); 0 disables LPIPS.
@@ -152,6 +158,8 @@ class GafLoss(nn.Module):
             Gaussians with a ``gripper_motion``.
         robot_now_weight: weight of the robot-masked current MSE (module docstring); :meth:`forward` then
             needs ``robot_masks``.
+        depth_weight, depth_render_weight: weights of the depth terms (module docstring);
+            :meth:`forward` then needs ``depth``.
     """
 
     def __init__(
@@ -168,6 +176,8 @@ class GafLoss(nn.Module):
         gripper_token_weight: float = 0.0,
         gripper_mask_weight: float = 0.0,
         robot_now_weight: float = 0.0,
+        depth_weight: float = 0.0,
+        depth_render_weight: float = 0.0,
     ) -> None:
         super().__init__()
         self.lpips_weight = lpips_weight
@@ -195,11 +205,20 @@ class GafLoss(nn.Module):
         if not robot_now_weight >= 0:
             raise ValueError(f"robot_now_weight must be >= 0, got {robot_now_weight}")
         self.robot_now_weight = float(robot_now_weight)
+        bad_depth = {k: w for k, w in (("depth", depth_weight), ("depth_render", depth_render_weight)) if not w >= 0}
+        if bad_depth:
+            raise ValueError(f"depth loss weights must be >= 0, got {bad_depth}")
+        self.depth_weights = {"depth": float(depth_weight), "depth_render": float(depth_render_weight)}
 
     @property
     def uses_gripper(self) -> bool:
         """Whether any motion-supervision term is on (then :meth:`forward` needs ``gripper``)."""
         return any(w > 0 for w in self.gripper_weights.values())
+
+    @property
+    def uses_depth(self) -> bool:
+        """Whether a depth term is on (then :meth:`forward` needs ``depth``)."""
+        return any(w > 0 for w in self.depth_weights.values())
 
     @property
     def uses_lpips(self) -> bool:
@@ -214,10 +233,12 @@ class GafLoss(nn.Module):
         gripper: GripperTargets | None = None,
         gaussians: Gaussians | None = None,
         robot_masks: Tensor | None = None,
+        depth: DepthSupervision | None = None,
     ) -> dict[str, Tensor]:
         """``delta_means (B, N, 3)`` and ``gripper`` are needed when a gripper weight is positive;
         ``gaussians`` (the model's output) for the gripper token's terms; ``robot_masks (B, T, M, H, W)``
-        (the robot's pixels in the targets at t, T >= 1) when ``robot_now_weight`` is positive."""
+        (the robot's pixels in the targets at t, T >= 1) when ``robot_now_weight`` is positive; ``depth``
+        when a depth weight is."""
         if rendered.shape != targets.shape or rendered.dim() != 6 or rendered.shape[1] != 2:
             raise ValueError(f"rendered and targets must both be (B, 2, M, 3, H, W), got "
                              f"{tuple(rendered.shape)} and {tuple(targets.shape)}")  # fmt: skip
@@ -247,6 +268,10 @@ class GafLoss(nn.Module):
             robot = masked_mse(rendered[:, 0], targets[:, 0], robot_masks[:, 0])
             total = total + self.robot_now_weight * robot
             out["robot_now"] = robot.detach()
+        if self.uses_depth:
+            for k, v in self._depth_terms(means, depth).items():
+                total = total + self.depth_weights[k] * v
+                out[k] = v.detach()
         if self.uses_gripper:
             if gripper is None or delta_means is None:
                 raise ValueError("gripper loss weights are set: pass delta_means and gripper (GripperTargets)")
@@ -280,3 +305,17 @@ class GafLoss(nn.Module):
                 out[k] = v.detach()
         out["loss"] = total
         return out
+
+    def _depth_terms(self, means: Tensor, depth: DepthSupervision | None) -> dict[str, Tensor]:
+        """The depth terms with a positive weight (:mod:`gafmodel.depth_supervision`)."""
+        need = "a dataset with depth maps (depth.<cam>: PyBullet demos converted by this gafdata)"
+        terms: dict[str, Tensor] = {}
+        if self.depth_weights["depth"] > 0:
+            if depth is None or depth.inputs is None:
+                raise ValueError(f"depth_weight > 0 needs the input views' depth maps at t: {need}")
+            terms["depth"] = point_map_loss(means, depth.inputs, depth.K_inputs, depth.T_cam_from_world_inputs)
+        if self.depth_weights["depth_render"] > 0:
+            if depth is None or depth.targets is None:
+                raise ValueError(f"depth_render_weight > 0 needs the target views' depth maps: {need}")
+            terms["depth_render"] = rendered_depth_loss(depth.rendered, depth.alpha, depth.targets)
+        return terms

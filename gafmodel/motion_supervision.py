@@ -156,7 +156,7 @@ def gripper_targets(
     )  # fmt: skip
 
 
-def _masked_mean(err: Tensor, mask: Tensor) -> Tensor:
+def masked_mean(err: Tensor, mask: Tensor) -> Tensor:
     """Mean of ``err`` over ``mask`` (same shape), 0 (still in the graph) when the mask is empty; under
     DDP over every rank's mask (:func:`gafmodel.distributed.shared_denominator`)."""
     m = mask.to(err.dtype)
@@ -169,19 +169,19 @@ def gripper_flow_loss(means: Tensor, delta_means: Tensor, targets: GripperTarget
     mu = means.detach()
     T = targets.T_motion.to(mu.dtype)
     flow = mu @ T[:, :3, :3].transpose(-1, -2) + T[:, None, :3, 3] - mu + targets.finger_shift.to(mu.dtype)
-    return _masked_mean((delta_means - flow).abs().sum(-1), targets.mask)
+    return masked_mean((delta_means - flow).abs().sum(-1), targets.mask)
 
 
 def gripper_depth_loss(means: Tensor, targets: GripperTargets) -> Tensor:
     """Mean over gripper Gaussians of ``|mu - p|_1`` (m), ``p`` the mesh point behind the pixel."""
-    return _masked_mean((means - targets.points.to(means.dtype)).abs().sum(-1), targets.mask)
+    return masked_mean((means - targets.points.to(means.dtype)).abs().sum(-1), targets.mask)
 
 
 def masked_mse(rendered: Tensor, target: Tensor, mask: Tensor) -> Tensor:
     """MSE of ``rendered`` against ``target`` ``(B, M, 3, H, W)`` over the pixels of ``mask (B, M, H, W)``."""
     if mask.shape != rendered.shape[:2] + rendered.shape[-2:]:
         raise ValueError(f"mask must be {tuple(rendered.shape[:2] + rendered.shape[-2:])}, got {tuple(mask.shape)}")
-    return _masked_mean((rendered - target).pow(2).mean(2), mask)
+    return masked_mean((rendered - target).pow(2).mean(2), mask)
 
 
 def gripper_token_losses(
@@ -205,8 +205,8 @@ def gripper_token_losses(
     w = gripper_weight.clamp(1e-6, 1 - 1e-6)
     bce = torch.nn.functional.binary_cross_entropy(w, targets.mask.to(w.dtype), reduction="none").mean(-1)
     return {
-        "gripper_token": _masked_mean(translation + rotation + opening, valid),
-        "gripper_mask": _masked_mean(bce, valid),
+        "gripper_token": masked_mean(translation + rotation + opening, valid),
+        "gripper_mask": masked_mean(bce, valid),
     }
 
 

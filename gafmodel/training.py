@@ -21,12 +21,13 @@ import dataclasses
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 
 from gafmodel.config import GafModelConfig
+from gafmodel.depth_supervision import DepthSupervision, pool_depth
 from gafmodel.evaluation import WHITE, as_float
 from gafmodel.losses import GafLoss
 from gafmodel.metrics import pair_metrics, psnr
@@ -37,6 +38,7 @@ from gafmodel.world_model import (
     Gaussians,
     PairBatch,
     render_targets,
+    render_targets_with_depth,
     split_pair,
 )
 
@@ -58,6 +60,9 @@ class WorldModelLossConfig:
         gripper_token, gripper_mask: weights of the gripper token's terms (:mod:`gafmodel.gripper_motion`).
         robot_now: weight of the robot-masked current MSE (:class:`gafmodel.losses.GafLoss`; needs a
             dataset with robot masks). Independent of ``motion_supervision``.
+        depth, depth_render: weights of the depth terms (:mod:`gafmodel.depth_supervision`: the input
+            views' Gaussians against their depth maps at t, and the targets' rendered depth at t and
+            t + dt; L1 in m; need a dataset with depth maps). Independent of ``motion_supervision``.
     """
 
     # Plain config fields: same-shape rows as the other config dataclasses, not copied logic.
@@ -71,6 +76,8 @@ class WorldModelLossConfig:
     gripper_token: float = 1.0
     gripper_mask: float = 0.1
     robot_now: float = 0.0
+    depth: float = 0.0
+    depth_render: float = 0.0
 
     def gripper_weights(self) -> dict[str, float]:
         """``GafLoss`` keyword arguments of the motion supervision (all 0 without ``motion_supervision``)."""
@@ -89,7 +96,8 @@ class WorldModelLossConfig:
         """The loss module (LPIPS loaded from the local cache when ``lpips_weight`` > 0, else none)."""
         return GafLoss(
             lpips_weight=self.lpips_weight, lpips="auto", pyramid=tuple(self.pyramid),
-            robot_now_weight=self.robot_now, **self.gripper_weights(),
+            robot_now_weight=self.robot_now, depth_weight=self.depth, depth_render_weight=self.depth_render,
+            **self.gripper_weights(),
         )  # fmt: skip
 
 
@@ -179,6 +187,7 @@ def subset_targets(batch: PairBatch, idx: torch.Tensor, render_scale: int = 1) -
         T_cam_from_world_targets=batch.T_cam_from_world_targets[:, :, idx],
         target_names=[batch.target_names[i] for i in idx.tolist()],
         robot_masks_targets=_subset_masks(batch.robot_masks_targets, idx, render_scale),
+        depth_targets=None if batch.depth_targets is None else pool_depth(batch.depth_targets[:, :, idx], render_scale),
     )
 
 
@@ -195,36 +204,47 @@ def _subset_masks(masks: torch.Tensor | None, idx: torch.Tensor, render_scale: i
     return m
 
 
+class PairRender(NamedTuple):
+    """:func:`render_pair`'s output: the model's Gaussians and their renders into the targets at t and
+    t + dt, ``rgb (B, 2, M, 3, H, W)``, ``alpha`` and ``depth (B, 2, M, H, W)`` (alpha-composited
+    camera z, m)."""
+
+    gaussians: Gaussians
+    rgb: torch.Tensor
+    alpha: torch.Tensor
+    depth: torch.Tensor
+
+
 def render_pair(
     model: GaussianActionField,
     batch: PairBatch,
     background: torch.Tensor | None = WHITE,
     backend: str = "auto",
     future_ok: torch.Tensor | None = None,
-) -> tuple[Gaussians, torch.Tensor]:
-    """The model's Gaussians of ``batch`` and their renders ``(B, 2, M, 3, H, W)`` into its targets.
+) -> PairRender:
+    """The model's Gaussians of ``batch`` and their renders into its targets (:class:`PairRender`).
 
     ``future_ok (B,)`` bool: where False (a future past the episode's end) the render at t + dt is
     replaced by its target, so that it contributes nothing to the loss.
     """
     g = model.predict(batch)
-    rendered, _ = render_targets(g, batch, background=background, backend=backend)
+    rendered, alpha, depth = render_targets_with_depth(g, batch, background=background, backend=backend)
     if future_ok is not None:
         fut = torch.where(future_ok[:, None, None, None, None], rendered[:, 1], batch.targets[:, 1])
         rendered = torch.stack([rendered[:, 0], fut], dim=1)
-    return g, rendered
+    return PairRender(g, rendered, alpha, depth)
 
 
 def pair_loss(
     loss_fn: GafLoss,
-    g: Gaussians,
-    rendered: torch.Tensor,
+    out: PairRender,
     batch: PairBatch,
     future_ok: torch.Tensor | None = None,
     mesh: str = "collision",
 ) -> dict[str, torch.Tensor]:
     """``loss_fn``'s terms of the renders of :func:`render_pair`; the motion supervision's targets come
-    from the states at t and t + dt (gripper ``mesh``), none where ``future_ok (B,)`` is False."""
+    from the states at t and t + dt (gripper ``mesh``), none where ``future_ok (B,)`` is False; the depth
+    terms' from ``batch.depth_inputs`` and ``batch.depth_targets``."""
     gripper = None
     if loss_fn.uses_gripper:
         w = loss_fn.gripper_weights
@@ -235,8 +255,16 @@ def pair_loss(
             gripper.mask &= future_ok[:, None]
             if gripper.future_masks is not None:
                 gripper.future_masks &= future_ok[:, None, None, None]
-    return loss_fn(rendered, batch.targets, g.means, g.delta_means, gripper, gaussians=g,
-                   robot_masks=batch.robot_masks_targets)  # fmt: skip
+    depth = None
+    if loss_fn.uses_depth:
+        targets = batch.depth_targets
+        if targets is not None and future_ok is not None:  # nothing to match past the episode's end
+            targets = torch.stack([targets[:, 0], targets[:, 1] * future_ok[:, None, None, None]], 1)
+        depth = DepthSupervision(
+            batch.depth_inputs, batch.K_inputs, batch.T_cam_from_world_inputs, targets, out.depth, out.alpha
+        )
+    return loss_fn(out.rgb, batch.targets, out.gaussians.means, out.gaussians.delta_means, gripper,
+                   gaussians=out.gaussians, robot_masks=batch.robot_masks_targets, depth=depth)  # fmt: skip
 
 
 def world_model_step(
@@ -256,8 +284,7 @@ def world_model_step(
     M = batch.targets.shape[2]
     idx = torch.randperm(M, generator=gen)[: min(views_per_step, M)]
     sub = subset_targets(batch, idx, render_scale)
-    g, rendered = render_pair(model, sub, background)
-    out = pair_loss(loss_fn, g, rendered, sub)
+    out = pair_loss(loss_fn, render_pair(model, sub, background), sub)
     optimizer.zero_grad(set_to_none=True)
     out["loss"].backward()
     torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -387,6 +414,7 @@ def collate(samples: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tenso
 
 _LOSS_TERMS = (
     "gripper_flow", "gripper_depth", "gripper_future", "gripper_now", "gripper_token", "gripper_mask", "robot_now",
+    "depth", "depth_render",
 )  # fmt: skip
 
 

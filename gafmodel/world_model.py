@@ -365,7 +365,9 @@ class PairBatch:
     ``token_inputs (B, Vt, 3, H, W)`` at t: the images of the gripper token's extra cameras
     (``GafModelConfig.token_cameras``), or None; ``robot_masks_targets (B, T, M, H, W)`` bool, the whole
     robot's pixels (arm, hand, fingers) in the target views at t (``T = 1``) or at t and t + dt
-    (``T = 2``), or None (a dataset without robot masks).
+    (``T = 2``), or None (a dataset without robot masks); ``depth_inputs (B, V, H, W)`` the input views'
+    depth maps at t and ``depth_targets (B, 2, M, H, W)`` the targets' at t and t + dt (camera z, m; 0
+    without a return), or None (a dataset without depth maps, :mod:`gafmodel.depth_supervision`).
     """
 
     inputs: Tensor
@@ -380,6 +382,8 @@ class PairBatch:
     state: Tensor | None = None
     token_inputs: Tensor | None = None
     robot_masks_targets: Tensor | None = None
+    depth_inputs: Tensor | None = None
+    depth_targets: Tensor | None = None
 
     def to(self, device: torch.device | str) -> PairBatch:
         return dataclasses.replace(
@@ -430,7 +434,8 @@ def split_pair(
     targets default to every other camera (e.g. ``novel_*`` and ``wrist``), at t and at t + dt;
     ``token_cameras`` (at t) feed the gripper token only and may also be targets. The sample's
     ``robot_masks`` (``(T, C, H, W)``, T = 1 or 2 times from t), where present, become the targets'
-    ``robot_masks_targets``.
+    ``robot_masks_targets``; its ``depth`` (``(2, C, H, W)``, m) the inputs' ``depth_inputs`` (at t) and
+    the targets' ``depth_targets``.
     """
     images = sample["images"]
     batched = images.dim() == 6
@@ -456,6 +461,8 @@ def split_pair(
     masks = sample.get("masks")
     state = sample.get("state")
     robot = sample.get("robot_masks")
+    depth = sample.get("depth")
+    depth = None if depth is None else b(depth).float()
     return PairBatch(
         inputs=images[:, 0, ii],
         K_inputs=K[:, 0, ii],
@@ -469,6 +476,8 @@ def split_pair(
         state=None if state is None else b(state).float(),
         token_inputs=images[:, 0, ki] if ki else None,
         robot_masks_targets=None if robot is None else b(robot)[:, :, ti].bool(),
+        depth_inputs=None if depth is None else depth[:, 0, ii],
+        depth_targets=None if depth is None else depth[:, :, ti],
     )
 
 
@@ -481,12 +490,22 @@ def render_targets(
     ``T_cam_from_cam1 = T_cam_from_world @ inv(T_cam_from_world[input 1])`` from the dataset's
     extrinsics. Returns ``rgb (B, 2, M, 3, H, W)`` and ``alpha (B, 2, M, H, W)``.
     """
+    rgb, alpha, _ = render_targets_with_depth(gaussians, batch, background, backend)
+    return rgb, alpha
+
+
+def render_targets_with_depth(
+    gaussians: Gaussians, batch: PairBatch, background: Tensor | None = None, backend: str = "auto"
+) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`render_targets` and the renders' alpha-composited camera z ``depth (B, 2, M, H, W)`` (m, not
+    normalised: ``depth / alpha`` is the expected depth of covered pixels)."""
     H, W = batch.targets.shape[-2:]
     T_world_from_cam1 = invert_transform(batch.T_cam_from_world_inputs[:, 0])
-    outs_rgb, outs_alpha = [], []
+    outs_rgb, outs_alpha, outs_depth = [], [], []
     for i, g in enumerate((gaussians, gaussians.future())):
         T = batch.T_cam_from_world_targets[:, i] @ T_world_from_cam1[:, None]
-        rgb, alpha, _ = g.render(batch.K_targets[:, i], T, H, W, background=background, backend=backend)
+        rgb, alpha, depth = g.render(batch.K_targets[:, i], T, H, W, background=background, backend=backend)
         outs_rgb.append(rgb.permute(0, 1, 4, 2, 3))
         outs_alpha.append(alpha)
-    return torch.stack(outs_rgb, dim=1), torch.stack(outs_alpha, dim=1)
+        outs_depth.append(depth)
+    return torch.stack(outs_rgb, dim=1), torch.stack(outs_alpha, dim=1), torch.stack(outs_depth, dim=1)

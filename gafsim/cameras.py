@@ -134,14 +134,23 @@ def default_rig(
     return rig
 
 
+def metric_depth(zbuf: np.ndarray, near: float, far: float) -> np.ndarray:
+    """Camera z (m) ``float32`` of a PyBullet depth buffer ``zbuf`` (OpenGL window depth in [0, 1] of the
+    projection with ``near``/``far`` planes), 0 where the buffer is at the far plane (no surface)."""
+    z = far * near / (far - (far - near) * zbuf)
+    return np.where(zbuf < 1.0 - 1e-6, z, 0.0).astype(np.float32)
+
+
 def render(
     bc, cams: list[CameraConfig], panda: Any, with_masks: bool = True
 ) -> dict[str, dict[str, np.ndarray]]:
     """Render every camera with the TinyRenderer.
 
-    Returns per camera ``{"image": uint8 (H, W, 3), "K": (3, 3), "T_cam_from_world": (4, 4),
-    "mask": bool (H, W), "robot_mask": bool (H, W)}``; ``mask`` marks the pixels of the Panda's hand and
-    finger links, ``robot_mask`` those of every Panda link (arm, hand and fingers).
+    Returns per camera ``{"image": uint8 (H, W, 3), "depth": float32 (H, W), "K": (3, 3),
+    "T_cam_from_world": (4, 4), "mask": bool (H, W), "robot_mask": bool (H, W)}``; ``depth`` is the
+    OpenCV camera z (m) of each pixel's surface, 0 where nothing is hit before the far plane;
+    ``mask`` marks the pixels of the Panda's hand and finger links, ``robot_mask`` those of every Panda
+    link (arm, hand and fingers).
     """
     out: dict[str, dict[str, np.ndarray]] = {}
     T_links: dict[str, np.ndarray] = {}
@@ -158,7 +167,7 @@ def render(
         V = cam.view_gl(T_link)
         P = cam.projection_gl()
         flags = p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX if with_masks else p.ER_NO_SEGMENTATION_MASK
-        _, _, rgba, _, seg = bc.getCameraImage(
+        _, _, rgba, zbuf, seg = bc.getCameraImage(
             cam.width,
             cam.height,
             viewMatrix=V.T.reshape(-1).tolist(),
@@ -171,6 +180,7 @@ def render(
         img = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)[..., :3].copy()
         entry = {
             "image": img,
+            "depth": metric_depth(np.asarray(zbuf, np.float64).reshape(cam.height, cam.width), cam.near, cam.far),
             "K": K_from_opengl_projection(P, cam.width, cam.height, renderer="tiny"),
             "T_cam_from_world": T_cam_from_world_from_opengl_view(V),
         }

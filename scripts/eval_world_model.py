@@ -34,7 +34,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from gaf.training_options import add_loss_arguments, add_start_arguments, loss_config, start_plane_height
+from gaf.training_options import (
+    add_loss_arguments,
+    add_start_arguments,
+    loss_config,
+    loss_data_problem,
+    start_plane_height,
+)
 from gafdata.profile import CALIBRATION_KEY
 from gafmodel.evaluation import as_float, evaluate_pairs, gripper_gain, paired_difference, save_picture
 from gafmodel.losses import load_lpips
@@ -60,7 +66,13 @@ COMPARED = (
     ("psnr_future_arm", "arm at t+dt"),
     ("psnr_now_gripper", "gripper at t"),
     ("psnr_future_gripper", "gripper region at t+dt"),
+    ("depth_mm_now", "depth error at t"),
+    ("depth_mm_now_arm", "arm's depth error at t"),
+    ("depth_mm_future_arm", "arm's depth error t+dt"),
+    ("floaters_now", "background covered"),
 )
+#: The units of :data:`COMPARED`'s figures other than PSNR (dB).
+UNITS = {"depth_mm_now": "mm", "depth_mm_now_arm": "mm", "depth_mm_future_arm": "mm", "floaters_now": ""}
 
 
 def compare_with_baseline(
@@ -77,7 +89,8 @@ def compare_with_baseline(
             continue
         out["differences"][key] = d
         lo, hi = d["ci95_pairs"]
-        print(f"  {text:>22}: {d['mean']:+.2f} dB ({lo:+.2f} to {hi:+.2f}; n={d['n']}, {d['below_zero']} below 0)")
+        unit = UNITS.get(key, "dB")
+        print(f"  {text:>22}: {d['mean']:+.2f} {unit} ({lo:+.2f} to {hi:+.2f}; n={d['n']}, {d['below_zero']} below 0)")
     return out
 
 
@@ -188,6 +201,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     else:
         t0 = time.perf_counter()
         train_samples = cache_pairs(pairs, train_idx)
+        problem = loss_data_problem(args, train_samples[0], str(args.dataset))
+        if problem:
+            raise SystemExit(problem)
         print(f"decoded {len(train_samples)} training pairs in {time.perf_counter() - t0:.1f} s")
         # Starting geometry from the TRAINING split's extrinsics (see make_model).
         first = split_pair(as_float(train_samples[0]), names)
@@ -207,7 +223,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             prior_plane_height=start_plane_height(args),
             motion_supervision=not args.paper_loss, loss_gripper_flow=args.gripper_flow,
             loss_gripper_depth=args.gripper_depth, loss_gripper_future=args.gripper_future,
-            loss_gripper_now=args.gripper_now, loss_robot_now=args.robot_now, gripper_token=args.gripper_token,
+            loss_gripper_now=args.gripper_now, loss_robot_now=args.robot_now, loss_depth=args.depth,
+            loss_depth_render=args.depth_render, gripper_token=args.gripper_token,
             loss_gripper_token=args.gripper_token_weight, loss_gripper_mask=args.gripper_mask_weight,
         )  # fmt: skip
         print(f"wrote the world-model policy checkpoint {path}")
@@ -232,6 +249,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     if mean.get("psnr_now_arm") is not None:
         print(f"arm links (robot masks minus the gripper's): PSNR at t {f('psnr_now_arm')} dB, at t+dt "
               f"{f('psnr_future_arm')} dB (static copy {f('psnr_future_arm_static')} dB)")  # fmt: skip
+    if mean.get("depth_mm_now") is not None:
+        print(f"depth (rendered against the dataset's depth maps, covered pixels): error at t "
+              f"{f('depth_mm_now', '{:.0f}')} mm, t+dt {f('depth_mm_future', '{:.0f}')} mm; arm at t "
+              f"{f('depth_mm_now_arm', '{:.0f}')} mm, t+dt {f('depth_mm_future_arm', '{:.0f}')} mm; covered "
+              f"{f('covered_now', '{:.3f}')} of the surface and {f('floaters_now', '{:.3f}')} of the background; "
+              f"input Gaussians {f('inputs_point_mm', '{:.0f}')} mm from their surface points")  # fmt: skip
     gain = gripper_gain(rows)
     if gain is not None:
         (lo, hi), (elo, ehi) = gain["ci95_pairs"], gain["ci95_episodes"]

@@ -35,7 +35,13 @@ from typing import Any
 
 import torch
 
-from gaf.training_options import add_loss_arguments, add_start_arguments, loss_config, start_plane_height
+from gaf.training_options import (
+    add_loss_arguments,
+    add_start_arguments,
+    loss_config,
+    loss_data_problem,
+    start_plane_height,
+)
 from gafmodel import geometry as geo
 from gafmodel.evaluation import WHITE, save_picture
 from gafmodel.training import load_pair, overfit
@@ -138,6 +144,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             sample, names = load_pair(args.dataset, args.pair)
         except ValueError as e:
             raise SystemExit(str(e)) from None
+    problem = loss_data_problem(args, sample, "the synthetic pair" if args.synthetic else str(args.dataset))
+    if problem:
+        raise SystemExit(problem)
     res = overfit(
         sample, names, steps=args.steps, lr=args.lr, preset=args.preset, views_per_step=args.views_per_step,
         eval_every=args.eval_every, seed=args.seed, time_budget=args.time_budget,

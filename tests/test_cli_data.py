@@ -115,7 +115,7 @@ def test_gripper_mask_round_trip(tiny_png_dataset):
     assert not ds.meta.has_robot_masks and np.array_equal(ds.robot_masks("wrist", [3])[0], m)
     from gafdata.summary import dataset_summary, format_summary
 
-    assert "masks gripper\n" in format_summary(dataset_summary(tiny_png_dataset)) + "\n"
+    assert "masks gripper   depth no\n" in format_summary(dataset_summary(tiny_png_dataset)) + "\n"
 
 
 def test_robot_masks_ride_in_channel_1_and_are_required_per_frame(tmp_path):

@@ -21,10 +21,12 @@ _script = runpy.run_path(str(REPO / "scripts" / "eval_world_model.py"), run_name
 SIZE = 32
 
 
-def _dataset(out: Path, episodes: int = 2, length: int = 10, robot: bool = False) -> Path:
+def _dataset(out: Path, episodes: int = 2, length: int = 10, robot: bool = False, depth: bool = False) -> Path:
     """Two input cameras and one target camera looking down at the end effector, which moves along x;
-    with ``robot``, masks too: an arm (a band of columns) and a gripper (a square inside it)."""
+    with ``robot``, masks too: an arm (a band of columns) and a gripper (a square inside it); with
+    ``depth``, depth maps of a floor 0.5 m below the cameras, without depth in the first 4 rows (sky)."""
     from gafdata.geometry import intrinsics, make_transform
+    from gafdata.profile import depth_feature, depth_key
     from gafdata.writer import CameraSpec, FramePairWriter
 
     names = ("front_left", "front_right", "novel_0")
@@ -36,8 +38,13 @@ def _dataset(out: Path, episodes: int = 2, length: int = 10, robot: bool = False
     arm = np.zeros((SIZE, SIZE), bool)
     arm[:, 2:10] = True
     masks = {"masks": {c.name: grip for c in cams}, "robot_masks": {c.name: arm for c in cams}} if robot else {}
+    floor = np.full((SIZE, SIZE, 1), 500, np.uint16)
+    floor[:4] = 0
+    if depth:
+        masks["extra"] = {depth_key(c.name): floor for c in cams}
+    extra = {depth_key(c.name): depth_feature(SIZE, SIZE) for c in cams} if depth else None
     with FramePairWriter.create(
-        out, fps=10, cameras=cams, source={"kind": "test"}, masks=robot, robot_masks=robot
+        out, fps=10, cameras=cams, source={"kind": "test"}, masks=robot, robot_masks=robot, extra_features=extra
     ) as w:
         for _ in range(episodes):
             for f in range(length):
@@ -89,3 +96,25 @@ def test_the_arm_is_scored_and_a_baseline_is_compared_on_the_same_pairs(tmp_path
     assert lo <= diffs["psnr_now"]["mean"] <= hi
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["baseline"]["checkpoint"] == str(tmp_path / "b")
+
+
+def test_depth_terms_train_and_the_geometry_is_scored(tmp_path: Path, capsys) -> None:
+    torch.manual_seed(0)
+    data = _dataset(tmp_path / "ds", robot=True, depth=True)
+    out = tmp_path / "eval"
+    result = _script["main"](["--dataset", str(data), "--val-episodes", "1", "--steps", "2", "--depth", "1",
+                              "--depth-render", "1", "--lpips-weight", "0", "--threads", "1",
+                              "--out", str(out)])  # fmt: skip
+    assert {"depth", "depth_render"} <= set(result["curve"][-1])
+    for r in result["pairs"]:
+        assert r["depth_mm_now"] >= 0 and 0 <= r["covered_now"] <= 1 and r["inputs_point_mm"] > 0
+    assert "depth (rendered against the dataset's depth maps" in capsys.readouterr().out
+    from PIL import Image
+
+    assert Image.open(out / "heldout.png").size[1] == 16 + 8 * SIZE  # colour and depth rows, t and t+dt
+    # Without depth maps the depth terms are refused in one line, before any training.
+    plain = _dataset(tmp_path / "plain")
+    with pytest.raises(SystemExit, match=r"--depth / --depth-render need depth maps") as e:
+        _script["main"](["--dataset", str(plain), "--val-episodes", "1", "--steps", "2", "--depth", "1",
+                         "--lpips-weight", "0", "--threads", "1", "--out", str(out)])  # fmt: skip
+    assert "\n" not in str(e.value)

@@ -159,6 +159,65 @@ def test_world_model_stage_adds_the_robot_term_from_the_mask_images(tiny_png_dat
     assert "\n" not in str(e.value)
 
 
+def _depth_dataset(out: Path, frames: int = 10) -> Path:
+    """One episode of the synthetic cameras whose depth at frame f is (f + 1) * 0.1 m everywhere."""
+    import numpy as np
+
+    from gafdata.profile import depth_feature, depth_key
+    from gafdata.writer import CameraSpec, FramePairWriter
+
+    cams = [CameraSpec(c, "static", SIZE, SIZE) for c in syn.CAMERAS]
+    K = syn.batch(1, SIZE)["observation.calibration"][0].reshape(len(cams), 25)
+    extra = {depth_key(c.name): depth_feature(SIZE, SIZE) for c in cams}
+    with FramePairWriter.create(
+        out, fps=10, cameras=cams, source={"kind": "test"}, video=False, extra_features=extra
+    ) as w:
+        for f in range(frames):
+            state = np.array([0.4, 0.0, 0.3, 0.0, 0.0, 0.0, 1.0, 1.0])
+            w.add_frame(
+                task="t", images={c.name: np.zeros((SIZE, SIZE, 3), np.uint8) for c in cams},
+                K={c.name: K[i, :9].reshape(3, 3).double().numpy() for i, c in enumerate(cams)},
+                T_cam_from_world={c.name: K[i, 9:].reshape(4, 4).double().numpy() for i, c in enumerate(cams)},
+                state=state, action=state,
+                extra={depth_key(c.name): np.full((SIZE, SIZE, 1), (f + 1) * 100, np.uint16) for c in cams},
+            )  # fmt: skip
+        w.save_episode()
+    return out
+
+
+def test_world_model_stage_reads_depth_maps_at_the_frame_index(tiny_png_dataset, tmp_path):
+    from types import SimpleNamespace
+
+    from gafdata.errors import GafDataError
+
+    torch.manual_seed(0)
+    data = _depth_dataset(tmp_path / "depth")
+    cfg = _config(stage="world_model", loss_depth=1.0, loss_depth_render=1.0)
+    policy = GafPolicy(cfg, dataset_meta=SimpleNamespace(root=data))
+    b = syn.batch(2, SIZE, time_steps=2)
+    with pytest.raises(GafDataError, match=r"loss_depth / loss_depth_render > 0 but the batch has neither depth"):
+        policy.forward(b)
+    b["index"] = torch.tensor([7, 2])
+    inputs, targets = cfg.world_model_cameras, ["wrist", "novel_0"]
+    d_in, d_tg = policy._depth_maps(b, inputs, targets)
+    assert d_in.shape == (2, 2, SIZE, SIZE) and d_tg.shape == (2, 2, 2, SIZE, SIZE)
+    assert d_in[:, 0, 0, 0].tolist() == pytest.approx([0.8, 0.3])
+    # At t the frame's own depth; at t + dt (dt_frames 4) frame 6's, and none past the episode's end.
+    assert d_tg[:, 0, 0, 0, 0].tolist() == pytest.approx([0.8, 0.3])
+    assert d_tg[:, 1, 0, 0, 0].tolist() == pytest.approx([0.0, 0.7])
+    loss, info = policy.forward(b)
+    assert torch.isfinite(loss) and info["depth"] > 0 and info["depth_render"] >= 0
+    loss.backward()
+    assert "depth" not in GafPolicy(_config(stage="world_model")).forward(b)[1]
+    # A dataset without depth maps is refused when the policy is made, in one line naming the cameras.
+    meta = SimpleNamespace(root=tiny_png_dataset, features={})
+    with pytest.raises(GafDataError, match=r"need depth maps \(depth.<cam>\) of \['front_left', 'front_right'\]") as e:
+        GafPolicy(_config(stage="world_model", loss_depth=1.0), dataset_meta=meta)
+    assert "\n" not in str(e.value)
+    with pytest.raises(GafDataError, match=r"need depth maps \(depth.<cam>\) of \['left', 'wrist'\]"):
+        GafPolicy(_config(stage="world_model", loss_depth_render=1.0), dataset_meta=meta)
+
+
 def test_world_model_stage_starts_at_the_rig_geometry_once():
     torch.manual_seed(0)
     policy = GafPolicy(_config(stage="world_model", prior_plane_height=0.0))

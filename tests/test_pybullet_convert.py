@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import converters.pybullet as pb
 from converters.pybullet.replay import convert_demos, read_generic_robot_log, replay_episode
@@ -126,6 +127,26 @@ def test_cli_round_trip_validates(demos, tmp_path):
     pair = FramePairs(ds)[0]
     assert pair["robot_masks"].shape == pair["masks"].shape == (2, 7, 128, 128)
     assert pair["robot_masks"].dtype == pair["masks"].dtype
+    # Depth maps of every camera: the table's pixels back-project onto the table plane (world z = 0,
+    # to the millimetre of the storage), the robot's stand above it, and the sky has no depth.
+    assert d.depth_cameras == d.camera_names
+    assert d.features["depth.front_left"]["info"]["gaf.depth_unit"] == "mm"
+    for cam in ("front_left", "novel_1"):
+        depth = d.depth(cam, rows)
+        K, T = d.camera_calibration(rows)
+        c = d.camera_names.index(cam)
+        assert depth.dtype == np.float32 and depth.shape == (2, 128, 128)
+        assert 0.05 < (depth == 0).mean() < 0.5, cam  # the background above the table's far edge
+        v, u = np.nonzero(depth[0] > 0)
+        z = depth[0][v, u]
+        p_cam = np.stack([(u - K[0, c, 0, 2]) / K[0, c, 0, 0] * z, (v - K[0, c, 1, 2]) / K[0, c, 1, 1] * z, z], 1)
+        T_world_from_cam = np.linalg.inv(T[0, c])
+        p_world = p_cam @ T_world_from_cam[:3, :3].T + T_world_from_cam[:3, 3]
+        robot = d.robot_masks(cam, rows[:1])[0][v, u]
+        assert np.mean(np.abs(p_world[~robot, 2]) < 0.003) > 0.7, cam  # most of the scene is the table
+        assert np.median(p_world[robot, 2]) > 0.1, cam
+    assert pair["depth"].shape == (2, 7, 128, 128) and pair["depth"].dtype == torch.float32
+    np.testing.assert_array_equal(pair["depth"][0, 0].numpy(), d.depth("front_left", [int(pair["index"])])[0])
 
 
 def test_workers_give_the_same_dataset(demos, tmp_path):
@@ -194,3 +215,18 @@ def test_bad_manifest_and_options(demos, tmp_path):
         replay_episode(demos / "episode_000000" / "scene.json", cameras=["top"])
     with pytest.raises(Exception, match="not empty"):
         record_demos("push_button", 1, demos)
+
+
+def test_no_masks_leaves_out_the_depth_maps(demos, tmp_path):
+    from gafdata.errors import GafDataError
+    from gafdata.reader import GafDataset
+
+    ds = convert_demos(
+        [str(demos / "episode_000000")], tmp_path / "ds", video=False, cameras=["front_left", "wrist"],
+        size=(32, 32), progress=False, masks=False,
+    )  # fmt: skip
+    d = GafDataset(ds)
+    assert not d.meta.has_masks and d.depth_cameras == []
+    assert not any(k.startswith("depth.") for k in d.features)
+    with pytest.raises(GafDataError, match="camera 'wrist' has no depth map"):
+        d.depth("wrist", [0])

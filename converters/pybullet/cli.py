@@ -24,7 +24,8 @@ def add_arguments(group: ArgumentGroup) -> None:
     group.add_argument(
         "--pybullet-no-masks",
         action="store_true",
-        help="leave out the gripper masks (for policies that read every image feature as a camera)",
+        help="leave out the gripper and robot masks and the depth maps "
+        "(for policies that read every image feature as a camera)",
     )
 
 

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from gafdata.errors import ConversionError, RecordingError, parse_problem
+from gafdata.profile import depth_key
 
 MANIFEST_NAME = "scene.json"
 MANIFEST_FORMAT = "gaf-pybullet-demo"
@@ -370,14 +371,15 @@ class _Scene:
 
 
 def _render_frames(scene: _Scene, robot: ReplayRobot, cams: list[Any], t_frames: np.ndarray) -> dict[str, np.ndarray]:
-    """Render every camera at every frame time ``t_frames (F,)`` s: ``images``, ``masks``, ``robot_masks``, ``K``,
-    ``T_cam_from_world`` and ``state`` (shapes in :func:`replay_episode`)."""
+    """Render every camera at every frame time ``t_frames (F,)`` s: ``images``, ``depth``, ``masks``,
+    ``robot_masks``, ``K``, ``T_cam_from_world`` and ``state`` (shapes in :func:`replay_episode`)."""
     from gafsim.cameras import render
 
     F, C = len(t_frames), len(cams)
     H, W = cams[0].height, cams[0].width
     out = {
         "images": np.zeros((F, C, H, W, 3), np.uint8),
+        "depth": np.zeros((F, C, H, W), np.float32),
         "masks": np.zeros((F, C, H, W), bool),
         "robot_masks": np.zeros((F, C, H, W), bool),
         "K": np.zeros((F, C, 3, 3)),
@@ -391,6 +393,7 @@ def _render_frames(scene: _Scene, robot: ReplayRobot, cams: list[Any], t_frames:
         for c_i, cam in enumerate(cams):
             e = rendered[cam.name]
             out["images"][f, c_i] = e["image"]
+            out["depth"][f, c_i] = e["depth"]
             out["masks"][f, c_i] = e["mask"]
             out["robot_masks"][f, c_i] = e["robot_mask"]
             out["K"][f, c_i] = e["K"]
@@ -415,7 +418,8 @@ def replay_episode(
 ) -> dict[str, Any]:
     """Replay one episode and render its cameras.
 
-    Returns ``images (F, C, H, W, 3) uint8``, ``masks (F, C, H, W) bool`` (the hand and fingers),
+    Returns ``images (F, C, H, W, 3) uint8``, ``depth (F, C, H, W) float32`` (camera z, m; 0 where no
+    surface is hit), ``masks (F, C, H, W) bool`` (the hand and fingers),
     ``robot_masks (F, C, H, W) bool`` (every Panda link), ``K (F, C, 3, 3)``,
     ``T_cam_from_world (F, C, 4, 4)``, ``state (F, 8)``, ``action (F, 8)``, ``cameras`` (configs as
     JSON), ``task`` (the instruction) and ``source_id``.
@@ -500,8 +504,15 @@ def _check_demos(inputs: list[str]) -> tuple[list[Path], list[dict[str, Any]], f
     return manifests, metas, fps_set.pop(), len(set(rigs)) == 1
 
 
+def depth_mm(depth: np.ndarray) -> np.ndarray:
+    """``uint16 (H, W, 1)`` millimetres (the stored depth maps, :func:`gafdata.profile.depth_feature`) of
+    a depth map ``float32 (H, W)`` in m, 0 (no surface) kept; beyond 65.535 m saturates."""
+    return np.clip(np.rint(np.asarray(depth, np.float64) * 1000.0), 0, 65535).astype(np.uint16)[..., None]
+
+
 def _write_episode(writer: Any, ep: dict[str, Any], names: list[str], masks: bool, bar: Any) -> None:
-    """Add one replayed episode's frames (cameras ``names``, in the dataset's order) and save it."""
+    """Add one replayed episode's frames (cameras ``names``, in the dataset's order) and save it; with
+    ``masks``, also its gripper and robot masks and its depth maps."""
     if [c["name"] for c in ep["cameras"]] != names:
         raise ConversionError(
             f"{ep['source_id']}: its cameras differ from the first episode's; "
@@ -517,6 +528,7 @@ def _write_episode(writer: Any, ep: dict[str, Any], names: list[str], masks: boo
             task=ep["task"],
             masks={n: ep["masks"][f, i] for i, n in enumerate(names)} if masks else None,
             robot_masks={n: ep["robot_masks"][f, i] for i, n in enumerate(names)} if masks else None,
+            extra={depth_key(n): depth_mm(ep["depth"][f, i]) for i, n in enumerate(names)} if masks else None,
         )
         bar.update()
     writer.save_episode(source_id=ep["source_id"])
@@ -537,14 +549,14 @@ def convert_demos(
 ) -> Path:
     """Convert every demo under ``inputs`` into one frame-pair dataset at ``out``.
 
-    ``masks=False`` leaves out the gripper and robot masks (for policies that take every image feature as
-    an input camera, such as LeRobot's ``diffusion``). ``resume=True`` continues the partial an interrupted
-    run left, skipping the episodes it holds.
+    ``masks=False`` leaves out the gripper and robot masks and the depth maps (``depth.<cam>``, uint16
+    mm), for policies that take every image feature as an input camera, such as LeRobot's ``diffusion``.
+    ``resume=True`` continues the partial an interrupted run left, skipping the episodes it holds.
     """
     from tqdm import tqdm
 
     from gafdata.disk import estimate_bytes
-    from gafdata.profile import DEFAULT_DT_FRAMES, CameraSpec
+    from gafdata.profile import DEFAULT_DT_FRAMES, CameraSpec, depth_feature
     from gafdata.writer import FramePairWriter, source_inputs
 
     manifests, metas, fps, same_rig = _check_demos(inputs)
@@ -569,7 +581,8 @@ def convert_demos(
     pixels = (total or len(manifests)) * sum(c.width * c.height for c in specs)
     with FramePairWriter.create(
         out,
-        space_needed=estimate_bytes(pixels, "libsvtav1" if video else "png", mask_pixels=pixels if masks else 0),
+        # The depth maps (16-bit PNG) take about as much again as the masks.
+        space_needed=estimate_bytes(pixels, "libsvtav1" if video else "png", mask_pixels=2 * pixels if masks else 0),
         fps=int(fps),
         cameras=specs,
         source=source,
@@ -580,6 +593,7 @@ def convert_demos(
         robot_type="panda",
         ee_frame=source["ee_link"],
         static_calibration=static_cal,
+        extra_features={depth_key(c.name): depth_feature(c.width, c.height) for c in specs} if masks else None,
         overwrite=overwrite,
         resume=resume,
         keep_partial=resume,

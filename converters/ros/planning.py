@@ -26,14 +26,9 @@ from converters.ros.sync import SyncResult, effective_stamps, hold, interpolate,
 from gafdata.calibration import normalise_distortion, resize_K
 from gafdata.errors import ConversionError, RecordingError
 from gafdata.geometry import matrix_to_pose
-from gafdata.profile import NO_GRIPPER_OPENING
+from gafdata.profile import NO_GRIPPER_OPENING, depth_key
 
 __all__ = ["CameraPlan", "DepthPlan", "EpisodePlan", "InputPlan", "depth_key", "plan_input"]
-
-
-def depth_key(camera: str) -> str:
-    """Dataset feature key of a camera's depth map (lossless, ``(H, W, 1)``)."""
-    return f"depth.{camera}"
 
 
 @dataclass

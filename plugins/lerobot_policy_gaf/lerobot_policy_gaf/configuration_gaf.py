@@ -112,6 +112,10 @@ class GafConfig(PreTrainedConfig):
             the target views at t, from the dataset's robot masks (``masks.<cam>`` channel 1, written by
             the PyBullet converter; ``gafmodel.losses``). Not in the paper; 0 by default; independent of
             ``motion_supervision``.
+        loss_depth, loss_depth_render: weights of the depth terms (``gafmodel.depth_supervision``, L1 in
+            m): the input views' Gaussians against their depth maps at t, and the target views' rendered
+            depth at t and t + dt, from the dataset's ``depth.<cam>`` (written by the PyBullet converter
+            and by ROS conversions with depth streams). Not in the paper; 0 by default.
         gripper_token: the world model's gripper token (``gafmodel.gripper_motion``, not in the paper):
             ``off`` (every motion from the dense head, the paper), ``images`` or ``images+state`` (one
             rigid motion of the gripper over dt, from the decoder tokens and, with ``+state``, the
@@ -170,6 +174,8 @@ class GafConfig(PreTrainedConfig):
     loss_gripper_future: float = _LOSS.gripper_future
     loss_gripper_now: float = _LOSS.gripper_now
     loss_robot_now: float = _LOSS.robot_now
+    loss_depth: float = _LOSS.depth
+    loss_depth_render: float = _LOSS.depth_render
     gripper_token: str = _WORLD_MODEL.gripper_token
     token_cameras: list[str] = field(default_factory=list)
     loss_gripper_token: float = _LOSS.gripper_token
@@ -269,7 +275,8 @@ class GafConfig(PreTrainedConfig):
             lpips_weight=self.lpips_weight, pyramid=tuple(int(s) for s in self.loss_pyramid),
             motion_supervision=self.motion_supervision, gripper_flow=self.loss_gripper_flow,
             gripper_depth=self.loss_gripper_depth, gripper_future=self.loss_gripper_future,
-            gripper_now=self.loss_gripper_now, robot_now=self.loss_robot_now,
+            gripper_now=self.loss_gripper_now, robot_now=self.loss_robot_now, depth=self.loss_depth,
+            depth_render=self.loss_depth_render,
             gripper_token=self.loss_gripper_token, gripper_mask=self.loss_gripper_mask,
         )  # fmt: skip
 

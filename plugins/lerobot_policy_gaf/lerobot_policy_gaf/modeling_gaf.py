@@ -80,6 +80,22 @@ def _resolve_checkpoint(path: str) -> Path:
         ) from None
 
 
+def _require_depth(root: Path, cameras: Sequence[str] | None, inputs: Sequence[str] = ()) -> None:
+    """:class:`GafDataError` unless the gaf dataset at ``root`` stores depth maps of ``cameras`` (None:
+    of every camera but ``inputs``, the default targets; ``loss_depth`` / ``loss_depth_render``)."""
+    from gafdata.reader import GafDataset
+
+    ds = GafDataset(root)
+    want = list(cameras) if cameras is not None else [c for c in ds.camera_names if c not in inputs]
+    missing = [c for c in want if c not in ds.depth_cameras]
+    if missing:
+        raise GafDataError(
+            f"{root}: policy.loss_depth / loss_depth_render > 0 need depth maps (depth.<cam>) of {missing}, but "
+            f"the dataset has them for {ds.depth_cameras or 'no camera'}; convert the PyBullet demos again with "
+            "this gafdata (masks on), or set both to 0"
+        )
+
+
 def _require_robot_masks(root: Path) -> None:
     """:class:`GafDataError` unless the gaf dataset at ``root`` stores robot masks (``loss_robot_now``)."""
     meta = GafMeta.read(root)
@@ -129,12 +145,19 @@ class GafPolicy(PreTrainedPolicy):
             ft = dataset_meta.features.get(CALIBRATION_KEY, {})
             config.calibration_names = list(ft.get("names") or [])
         config.validate_features()
-        #: The training dataset, where the robot term reads its masks (opened at the first step).
-        self._masks_root: Path | None = None
-        self._masks_dataset: Any = None
-        if config.stage == "world_model" and config.loss_robot_now > 0 and dataset_meta is not None:
-            self._masks_root = Path(dataset_meta.root)
-            _require_robot_masks(self._masks_root)
+        #: The training dataset, where the robot and depth terms read their masks and depth maps (LeRobot's
+        #: batches lack them; opened at the first step).
+        self._targets_root: Path | None = None
+        self._targets_dataset: Any = None
+        world_model_stage = config.stage == "world_model" and dataset_meta is not None
+        if world_model_stage and (config.loss_robot_now > 0 or config.loss_depth > 0 or config.loss_depth_render > 0):
+            self._targets_root = Path(dataset_meta.root)
+        if world_model_stage and config.loss_robot_now > 0:
+            _require_robot_masks(Path(dataset_meta.root))
+        if world_model_stage and config.loss_depth > 0:
+            _require_depth(Path(dataset_meta.root), config.world_model_cameras)
+        if world_model_stage and config.loss_depth_render > 0:
+            _require_depth(Path(dataset_meta.root), config.target_cameras, config.world_model_cameras)
         self.config: GafConfig = config
         self._layout = calibration_layout(config.calibration_names) if config.calibration_names else {}
         self.gaf: GaussianActionField | None = None
@@ -329,12 +352,16 @@ class GafPolicy(PreTrainedPolicy):
         future_ok = future_ok.to(pair.targets.device)
         if cfg.loss_robot_now > 0:
             pair.robot_masks_targets = self._robot_masks(batch, pair.target_names).to(pair.targets.device)
+        if cfg.loss_depth > 0 or cfg.loss_depth_render > 0:
+            d_in, d_tg = self._depth_maps(batch, pair.input_names, pair.target_names)
+            pair.depth_inputs = None if d_in is None else d_in.to(pair.targets.device)
+            pair.depth_targets = None if d_tg is None else d_tg.to(pair.targets.device)
         # Padded futures (past the episode's end) contribute nothing: neither their render nor their motion.
-        g, rendered = render_pair(self.gaf, pair, background, cfg.render_backend, future_ok)
+        rendered = render_pair(self.gaf, pair, background, cfg.render_backend, future_ok)
         if self._loss_fn is None:
             # Built at the first step, after the policy has moved: LPIPS's VGG goes to the batch's device.
-            self._loss_fn = cfg.world_model_loss().build().to(rendered.device)
-        out = pair_loss(self._loss_fn, g, rendered, pair, future_ok, mesh=cfg.guidance_mesh)
+            self._loss_fn = cfg.world_model_loss().build().to(rendered.rgb.device)
+        out = pair_loss(self._loss_fn, rendered, pair, future_ok, mesh=cfg.guidance_mesh)
         info = {k: float(v) for k, v in out.items() if k != "loss"}
         info["future_valid_fraction"] = float(future_ok.float().mean())
         return out["loss"], info
@@ -351,21 +378,43 @@ class GafPolicy(PreTrainedPolicy):
                 m = m[:, 0] if m.dim() == 5 else m  # (B, 3, H, W) float in [0, 1], or uint8
                 per_cam.append(m[:, ROBOT_MASK_CHANNEL] > (0.5 if m.is_floating_point() else 127))
             return torch.stack(per_cam, 1)[:, None]
-        if self._masks_root is None or "index" not in batch:
-            raise GafDataError(
-                "policy.loss_robot_now > 0 but the batch has neither masks.<cam> nor the frame index of a "
-                "dataset with robot masks: train with lerobot-train on PyBullet demos converted with masks, "
-                "or set loss_robot_now=0"
-            )
-        if self._masks_dataset is None:
-            from gafdata.reader import GafDataset
-
-            self._masks_dataset = GafDataset(self._masks_root)
-        ds = self._masks_dataset
-        index = batch["index"]
-        rows = ds.rows_of(index.reshape(index.shape[0], -1)[:, 0].cpu().numpy())
+        ds, rows = self._training_rows(batch, "policy.loss_robot_now > 0", "masks.<cam>")
         masks = np.stack([ds.robot_masks(c, rows) for c in cameras], 1)  # (B, M, H, W)
         return torch.from_numpy(masks)[:, None]
+
+    def _depth_maps(
+        self, batch: dict[str, Tensor], inputs: list[str], targets: list[str]
+    ) -> tuple[Tensor | None, Tensor | None]:
+        """The depth maps (camera z, m; 0 without a return) of the ``inputs`` at t ``(B, V, H, W)`` (with
+        ``loss_depth``) and of the ``targets`` at t and t + dt ``(B, 2, M, H, W)`` (with
+        ``loss_depth_render``; 0 past the episode's end), else None, read from the training dataset at
+        the batch's frame ``index`` (LeRobot's batches lack ``depth.*``)."""
+        ds, rows = self._training_rows(batch, "policy.loss_depth / loss_depth_render > 0", "depth.<cam>")
+        d_in = d_tg = None
+        if self.config.loss_depth > 0:
+            d_in = torch.from_numpy(np.stack([ds.depth(c, rows) for c in inputs], 1))
+        if self.config.loss_depth_render > 0:
+            later, ok = ds.later_rows(rows, self.config.dt_frames)
+            now = np.stack([ds.depth(c, rows) for c in targets], 1)
+            fut = np.stack([ds.depth(c, later) for c in targets], 1) * ok[:, None, None, None]
+            d_tg = torch.from_numpy(np.stack([now, fut], 1))
+        return d_in, d_tg
+
+    def _training_rows(self, batch: dict[str, Tensor], what: str, key: str) -> tuple[Any, np.ndarray]:
+        """The training dataset (:class:`gafdata.reader.GafDataset`) and the global rows ``(B,)`` of the
+        batch's frames at t, from its ``index`` (``what`` and ``key`` name the caller in the error)."""
+        if self._targets_root is None or "index" not in batch:
+            raise GafDataError(
+                f"{what} but the batch has neither {key} nor the frame index of a dataset that stores them: "
+                "train with lerobot-train on PyBullet demos converted with masks, or set the weight to 0"
+            )
+        if self._targets_dataset is None:
+            from gafdata.reader import GafDataset
+
+            self._targets_dataset = GafDataset(self._targets_root)
+        ds = self._targets_dataset
+        index = batch["index"]
+        return ds, ds.rows_of(index.reshape(index.shape[0], -1)[:, 0].cpu().numpy())
 
     def _refiner_inputs(self, batch: dict[str, Tensor]) -> RefinerInputs:
         """Refiner inputs at t: the guidance cameras and the current EE pose and opening."""
