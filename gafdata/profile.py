@@ -87,8 +87,10 @@ IMAGE_KEY_PREFIX = "observation.images."
 MASK_KEY_PREFIX = "masks."
 DEPTH_KEY_PREFIX = "depth."
 #: Unit of a stored depth map (its feature's ``info["gaf.depth_unit"]``): ``uint16`` millimetres, 0 where
-#: the sensor has no return. LeRobot's own marker ``info["is_depth_map"]`` is set beside it.
+#: the sensor has no return (PyBullet, ROS 16UC1). LeRobot's own marker ``info["is_depth_map"]`` is set beside it.
 DEPTH_UNIT_KEY, DEPTH_MM = "gaf.depth_unit", "mm"
+#: The other unit: ``float32`` metres (ROS ``32FC1`` streams), stored as float TIFF.
+DEPTH_M = "m"
 #: Channels of a stored mask image ``uint8 (H, W, 3)``: the gripper in channel 0 (and 2), the whole robot
 #: in channel 1 where ``meta/gaf.json`` has ``has_robot_masks`` (else the gripper again). 0 or 255.
 GRIPPER_MASK_CHANNEL, ROBOT_MASK_CHANNEL = 0, 1

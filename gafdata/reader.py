@@ -23,6 +23,7 @@ from gafdata.errors import GafDataError, NotADatasetError, ProfileError, parse_p
 from gafdata.profile import (
     ACTION_KEY,
     CALIBRATION_KEY,
+    DEPTH_M,
     DEPTH_MM,
     DEPTH_UNIT_KEY,
     GRIPPER_MASK_CHANNEL,
@@ -349,7 +350,7 @@ class GafDataset:
 
     def depth(self, camera: str, rows: np.ndarray | list[int]) -> np.ndarray:
         """Depth maps ``float32 (n, H, W)`` of one camera at global rows ``rows``: the OpenCV camera z (m)
-        of each pixel, 0 where the sensor has no return."""
+        of each pixel, 0 where the sensor has no return (stored 0, NaN or inf)."""
         key = depth_key(camera)
         ft = self.features.get(key)
         if ft is None:
@@ -361,9 +362,11 @@ class GafDataset:
         frames = self._png_frames(key, np.atleast_1d(np.asarray(rows)), colour=False)
         if unit == DEPTH_MM and frames.dtype == np.uint16:
             return frames.astype(np.float32) / 1000.0
+        if unit == DEPTH_M and frames.dtype == np.float32:  # a ROS 32FC1 stream, stored as float TIFF
+            return np.where(np.isfinite(frames) & (frames > 0), frames, np.float32(0.0))
         raise GafDataError(
             f"{self.root}: {key} is stored as {frames.dtype} in {unit!r}; this reader takes uint16 "
-            f"{DEPTH_MM!r} depth (reconvert with this gafdata)"
+            f"{DEPTH_MM!r} or float32 {DEPTH_M!r} depth (reconvert with this gafdata)"
         )
 
     def _frames(self, key: str, rows: np.ndarray) -> np.ndarray:

@@ -3,6 +3,7 @@ later, FramePairs' ``depth``, and the refusals."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,10 @@ from gafdata.writer import CameraSpec, FramePairWriter
 SIZE = 16
 
 
-def _write(out: Path, depth_cameras: tuple[str, ...], lengths: tuple[int, ...] = (6, 5), unit: str = "mm") -> Path:
+def _write(
+    out: Path, depth_cameras: tuple[str, ...], lengths: tuple[int, ...] = (6, 5), unit: str = "mm",
+    depth: Callable[[int, int], np.ndarray] | None = None,
+) -> Path:  # fmt: skip
     cams = [CameraSpec(n, "static", SIZE, SIZE) for n in ("front_left", "front_right")]
     rng = np.random.default_rng(0)
     extra = {depth_key(c): depth_feature(SIZE, SIZE, unit) for c in depth_cameras}
@@ -31,7 +35,7 @@ def _write(out: Path, depth_cameras: tuple[str, ...], lengths: tuple[int, ...] =
                     task="t", images={c.name: rng.integers(0, 255, (SIZE, SIZE, 3), dtype=np.uint8) for c in cams},
                     K={c.name: intrinsics(20.0, 20.0, 7.5, 7.5) for c in cams},
                     T_cam_from_world={c.name: np.eye(4) for c in cams}, state=state, action=state,
-                    extra={depth_key(c): _depth(ep, f) for c in depth_cameras},
+                    extra={depth_key(c): (depth or _depth)(ep, f) for c in depth_cameras},
                 )  # fmt: skip
             w.save_episode()
     return out
@@ -84,3 +88,15 @@ def test_missing_or_foreign_depth_is_refused_in_one_line(tmp_path):
     m = GafDataset(_write(tmp_path / "m", ("front_left",), unit="m"))
     with pytest.raises(GafDataError, match=r"depth.front_left is stored as uint16 in 'm'"):
         m.depth("front_left", [0])
+
+
+def test_float_metre_depth_of_ros_streams_is_read(tmp_path):
+    def metres(ep: int, f: int) -> np.ndarray:
+        d = np.full((SIZE, SIZE, 1), 1.25 + 0.5 * ep + 0.01 * f, np.float32)
+        d[0, 0], d[0, 1] = np.nan, np.inf  # 32FC1's "no return"
+        return d
+
+    d = GafDataset(_write(tmp_path / "m32", ("front_left",), unit="m", depth=metres))
+    got = d.depth("front_left", [7])
+    assert got.dtype == np.float32 and got[0, 5, 5] == pytest.approx(1.76)
+    assert got[0, 0, 0] == 0 and got[0, 0, 1] == 0

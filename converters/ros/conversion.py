@@ -29,7 +29,7 @@ from converters.ros.poses import T_BODY_FROM_OPTICAL as T_BODY_FROM_OPTICAL  # r
 from converters.ros.sources import open_recording
 from converters.ros.sync import error_summary
 from gafdata.errors import ConversionError, RecordingError, one_line
-from gafdata.profile import DEPTH_MM, CameraSpec, depth_feature
+from gafdata.profile import DEPTH_M, DEPTH_MM, CameraSpec, depth_feature
 from gafdata.video import encode_jpeg, encoded_frame, jpeg_layout
 
 log = logging.getLogger(__name__)
@@ -384,7 +384,7 @@ def _extra_features(plan: InputPlan) -> dict[str, dict[str, Any]]:
     extra_features: dict[str, dict[str, Any]] = {SYNC_KEY: SYNC_FEATURE}
     for c in plan.cameras:
         if c.depth is not None:
-            unit = DEPTH_MM if c.depth.dtype == "uint16" else "m"
+            unit = DEPTH_MM if c.depth.dtype == "uint16" else DEPTH_M
             extra_features[depth_key(c.name)] = depth_feature(c.size[0], c.size[1], unit)
     return extra_features
 
