@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from gafmodel.geometry import invert_transform
+from gafmodel.geometry import invert_transform, transform_points
+from gafmodel.heads import pixel_rays
 from gafmodel.motion_supervision import masked_mean
 
 
@@ -55,19 +56,10 @@ def depth_points(depth: Tensor, K: Tensor, T_cam_from_world: Tensor) -> Tensor:
     (B, V, 4, 4)``; flat index ``v * H * W + y * W + x``, as :class:`gafmodel.world_model.Gaussians`.
     Pixel centres sit at integer coordinates. Points of pixels without depth are at their camera."""
     B, V, H, W = depth.shape
-    y, x = torch.meshgrid(
-        torch.arange(H, dtype=depth.dtype, device=depth.device),
-        torch.arange(W, dtype=depth.dtype, device=depth.device),
-        indexing="ij",
-    )
-    K = K.to(depth.dtype)
-    fx, fy = K[..., 0, 0, None, None], K[..., 1, 1, None, None]
-    cx, cy = K[..., 0, 2, None, None], K[..., 1, 2, None, None]
-    p_cam = torch.stack([(x - cx) / fx * depth, (y - cy) / fy * depth, depth], -1)  # (B, V, H, W, 3)
+    rays = pixel_rays(K.to(depth.dtype), H, W)  # (B, V, 3, H, W), unit length
+    p_cam = (rays / rays[:, :, 2:3] * depth[:, :, None]).flatten(3).transpose(-1, -2)  # (B, V, H * W, 3)
     T = T_cam_from_world.to(depth.dtype)
-    T_cam0_from_cam = T[:, :1] @ invert_transform(T)  # (B, V, 4, 4)
-    R, t = T_cam0_from_cam[..., :3, :3], T_cam0_from_cam[..., :3, 3]
-    p0 = torch.einsum("bvij,bvhwj->bvhwi", R, p_cam) + t[:, :, None, None]
+    p0 = transform_points(T[:, :1] @ invert_transform(T), p_cam)  # into the first view's frame
     return p0.reshape(B, V * H * W, 3)
 
 
@@ -96,8 +88,7 @@ def rendered_depth_loss(depth: Tensor, alpha: Tensor, target: Tensor, min_alpha:
             f"{tuple(target.shape)}"
         )
     valid = (target > 0) & (alpha.detach() > min_alpha)
-    expected = depth / alpha.clamp_min(min_alpha)
-    return masked_mean((expected - target.to(depth.dtype)).abs(), valid)
+    return masked_mean((expected_depth(depth, alpha, min_alpha) - target.to(depth.dtype)).abs(), valid)
 
 
 def expected_depth(depth: Tensor, alpha: Tensor, min_alpha: float = 0.5) -> Tensor:

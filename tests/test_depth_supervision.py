@@ -17,28 +17,17 @@ from gafmodel.depth_supervision import (
     pool_depth,
     rendered_depth_loss,
 )
-from gafmodel.geometry import invert_transform
+from gafmodel.geometry import invert_transform, look_at
 from gafmodel.losses import GafLoss
 from gafmodel.world_model import Gaussians
-
-
-def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """``T_cam_from_world`` (OpenCV) of a camera at ``eye`` looking at ``target``, world z up."""
-    z = (target - eye) / np.linalg.norm(target - eye)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, -R @ eye
-    return T
 
 
 def _rig(H: int = 12, W: int = 16) -> tuple[torch.Tensor, torch.Tensor]:
     """Two views of the origin, ``K (1, 2, 3, 3)`` and ``T_cam_from_world (1, 2, 4, 4)``."""
     K = np.array([[20.0, 0, (W - 1) / 2], [0, 21.0, (H - 1) / 2], [0, 0, 1]])
-    T = np.stack([_look_at(np.array([1.2, 0.4, 0.6]), np.zeros(3)), _look_at(np.array([1.0, -0.6, 0.8]), np.zeros(3))])
-    return torch.tensor(np.stack([K, K]))[None], torch.tensor(T)[None]
+    eyes = torch.tensor([[1.2, 0.4, 0.6], [1.0, -0.6, 0.8]], dtype=torch.float64)
+    T = torch.stack([look_at(eye, torch.zeros(3, dtype=torch.float64)) for eye in eyes])
+    return torch.tensor(np.stack([K, K]))[None], T[None]
 
 
 def test_depth_points_back_project_each_view_into_the_first_cameras_frame():

@@ -80,19 +80,17 @@ def _resolve_checkpoint(path: str) -> Path:
         ) from None
 
 
-def _require_depth(root: Path, cameras: Sequence[str] | None, inputs: Sequence[str] = ()) -> None:
-    """:class:`GafDataError` unless the gaf dataset at ``root`` stores depth maps of ``cameras`` (None:
-    of every camera but ``inputs``, the default targets; ``loss_depth`` / ``loss_depth_render``)."""
-    from gafdata.reader import GafDataset
-
-    ds = GafDataset(root)
+def _require_depth(ds: Any, cameras: Sequence[str] | None, inputs: Sequence[str] = ()) -> None:
+    """:class:`GafDataError` unless the gaf dataset ``ds`` (:class:`gafdata.reader.GafDataset`) stores depth
+    maps of ``cameras`` (None: of every camera but ``inputs``, the default targets; ``loss_depth`` /
+    ``loss_depth_render``)."""
     want = list(cameras) if cameras is not None else [c for c in ds.camera_names if c not in inputs]
     missing = [c for c in want if c not in ds.depth_cameras]
     if missing:
         raise GafDataError(
-            f"{root}: policy.loss_depth / loss_depth_render > 0 need depth maps (depth.<cam>) of {missing}, but "
-            f"the dataset has them for {ds.depth_cameras or 'no camera'}; convert the PyBullet demos again with "
-            "this gafdata (masks on), or set both to 0"
+            f"{ds.root}: policy.loss_depth / loss_depth_render > 0 need depth maps (depth.<cam>) of {missing}, "
+            f"but the dataset has them for {ds.depth_cameras or 'no camera'}; convert the PyBullet demos again "
+            "with this gafdata (masks on), or set both to 0"
         )
 
 
@@ -146,7 +144,7 @@ class GafPolicy(PreTrainedPolicy):
             config.calibration_names = list(ft.get("names") or [])
         config.validate_features()
         #: The training dataset, where the robot and depth terms read their masks and depth maps (LeRobot's
-        #: batches lack them; opened at the first step).
+        #: batches lack them; opened once, when the depth check or the first step needs it).
         self._targets_root: Path | None = None
         self._targets_dataset: Any = None
         world_model_stage = config.stage == "world_model" and dataset_meta is not None
@@ -155,9 +153,9 @@ class GafPolicy(PreTrainedPolicy):
         if world_model_stage and config.loss_robot_now > 0:
             _require_robot_masks(Path(dataset_meta.root))
         if world_model_stage and config.loss_depth > 0:
-            _require_depth(Path(dataset_meta.root), config.world_model_cameras)
+            _require_depth(self._training_dataset(), config.world_model_cameras)
         if world_model_stage and config.loss_depth_render > 0:
-            _require_depth(Path(dataset_meta.root), config.target_cameras, config.world_model_cameras)
+            _require_depth(self._training_dataset(), config.target_cameras, config.world_model_cameras)
         self.config: GafConfig = config
         self._layout = calibration_layout(config.calibration_names) if config.calibration_names else {}
         self.gaf: GaussianActionField | None = None
@@ -400,6 +398,15 @@ class GafPolicy(PreTrainedPolicy):
             d_tg = torch.from_numpy(np.stack([now, fut], 1))
         return d_in, d_tg
 
+    def _training_dataset(self) -> Any:
+        """The training dataset at ``_targets_root`` (:class:`gafdata.reader.GafDataset`), opened once."""
+        if self._targets_dataset is None:
+            from gafdata.reader import GafDataset
+
+            assert self._targets_root is not None
+            self._targets_dataset = GafDataset(self._targets_root)
+        return self._targets_dataset
+
     def _training_rows(self, batch: dict[str, Tensor], what: str, key: str) -> tuple[Any, np.ndarray]:
         """The training dataset (:class:`gafdata.reader.GafDataset`) and the global rows ``(B,)`` of the
         batch's frames at t, from its ``index`` (``what`` and ``key`` name the caller in the error)."""
@@ -408,11 +415,7 @@ class GafPolicy(PreTrainedPolicy):
                 f"{what} but the batch has neither {key} nor the frame index of a dataset that stores them: "
                 "train with lerobot-train on PyBullet demos converted with masks, or set the weight to 0"
             )
-        if self._targets_dataset is None:
-            from gafdata.reader import GafDataset
-
-            self._targets_dataset = GafDataset(self._targets_root)
-        ds = self._targets_dataset
+        ds = self._training_dataset()
         index = batch["index"]
         return ds, ds.rows_of(index.reshape(index.shape[0], -1)[:, 0].cpu().numpy())
 
