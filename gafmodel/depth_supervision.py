@@ -6,7 +6,7 @@ leaves their depth free, and the renders show the arm as a blur and the table pa
 background. Depth maps are what a dataset may hold beside its images (``depth.<cam>``: PyBullet's depth
 buffer, a ROS depth stream; :meth:`gafdata.reader.GafDataset.depth`). Nothing here is needed at rollout.
 
-Two terms, each 0 by default (:class:`gafmodel.losses.GafLoss`):
+Three terms, each 0 by default (:class:`gafmodel.losses.GafLoss`):
 
 - **depth** (:func:`point_map_loss`): on every Gaussian whose source pixel has a depth at t, the L1
   norm (m) of ``mu - p``, ``p`` the pixel's surface point from the input view's depth, back-projected
@@ -14,6 +14,14 @@ Two terms, each 0 by default (:class:`gafmodel.losses.GafLoss`):
 - **depth render** (:func:`rendered_depth_loss`): in the target views at t and at t + dt, the L1 error
   (m) of the rendered expected depth (``depth / alpha``) against the target view's depth, over pixels
   with a depth and ``alpha`` above one half. At t + dt it is what asks the arm's Gaussians to move.
+- **silhouette** (:func:`silhouette_loss`): in the target views at t and at t + dt, the mean L1 error of
+  the renders' alpha against the target's surface mask (1 where its depth map has a return, else 0).
+  The photometric loss cannot tell a white arm from the white background behind it, nor a transparent
+  Gaussian from an opaque one of the background's colour; this term asks for the arm's outline and
+  against floaters over the background (measured on push_button at weight 1: novel views at t +0.1 to
+  +0.5 dB, at t + dt -0.5 to -0.8 dB, the background's covered share unchanged). It reads a missing
+  return as empty space, so it suits complete depth (a simulator's); a sensor's holes (reflective, out
+  of range) would be read as sky.
 
 Units: depth is the OpenCV camera z (m); 0 marks a pixel without a return (sky, out of range).
 """
@@ -89,6 +97,18 @@ def rendered_depth_loss(depth: Tensor, alpha: Tensor, target: Tensor, min_alpha:
         )
     valid = (target > 0) & (alpha.detach() > min_alpha)
     return masked_mean((expected_depth(depth, alpha, min_alpha) - target.to(depth.dtype)).abs(), valid)
+
+
+def silhouette_loss(alpha: Tensor, target: Tensor) -> Tensor:
+    """Mean of ``|alpha - [target > 0]|`` over the images of ``alpha`` and the depth maps ``target``,
+    both ``(B, ..., H, W)``, that have at least one return: a depth map without any (a padded future
+    past the episode's end, a dropped frame) carries no silhouette. 0 (still in the graph) when none
+    has. Pooled depth maps (:func:`pool_depth`) mark a box as surface when any of its pixels is."""
+    if alpha.shape != target.shape:
+        raise ValueError(f"alpha and target must have one shape, got {tuple(alpha.shape)}, {tuple(target.shape)}")
+    surface = (target > 0).to(alpha.dtype)
+    has_any = surface.flatten(-2).amax(-1, keepdim=True)[..., None]  # (B, ..., 1, 1): 1 where any return
+    return masked_mean((alpha - surface).abs(), has_any.expand_as(alpha) > 0)
 
 
 def expected_depth(depth: Tensor, alpha: Tensor, min_alpha: float = 0.5) -> Tensor:

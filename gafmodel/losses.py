@@ -21,9 +21,10 @@ whole robot's pixels (arm, hand and fingers) in the target views at t, from the 
 every image, and neither the gripper terms nor the mesh cover them: without it the arm renders as a
 faint smear. It needs no end-effector state.
 
-Depth terms (not in the paper; 0 by default): ``depth_weight`` and ``depth_render_weight`` add the
-terms of :mod:`gafmodel.depth_supervision` (the input views' Gaussians against their depth maps at t;
-the targets' rendered depth at t and t + dt), from a dataset's depth maps (``depth.<cam>``).
+Depth terms (not in the paper; 0 by default): ``depth_weight``, ``depth_render_weight`` and
+``silhouette_weight`` add the terms of :mod:`gafmodel.depth_supervision` (the input views' Gaussians
+against their depth maps at t; the targets' rendered depth at t and t + dt; the targets' alpha against
+their surface masks at t and t + dt), from a dataset's depth maps (``depth.<cam>``).
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from gafmodel.depth_supervision import DepthSupervision, point_map_loss, rendered_depth_loss
+from gafmodel.depth_supervision import DepthSupervision, point_map_loss, rendered_depth_loss, silhouette_loss
 from gafmodel.motion_supervision import (
     GripperTargets,
     gripper_depth_loss,
@@ -142,7 +143,7 @@ class GafLoss(nn.Module):
     gripper targets also ``gripper_flow`` (m), ``gripper_depth`` (m), ``gripper_future`` and
     ``gripper_now`` (MSE), each
     computed (and reported) only when its weight is positive; ``robot_now`` (MSE), ``depth`` and
-    ``depth_render`` (m) likewise.
+    ``depth_render`` (m) and ``silhouette`` (alpha L1) likewise.
 
     Args:
         lpips_weight: lambda (paper 0.05); 0 disables LPIPS.
@@ -158,8 +159,9 @@ class GafLoss(nn.Module):
             Gaussians with a ``gripper_motion``.
         robot_now_weight: weight of the robot-masked current MSE (module docstring); :meth:`forward` then
             needs ``robot_masks``.
-        depth_weight, depth_render_weight: weights of the depth terms (module docstring);
-            :meth:`forward` then needs ``depth``.
+        depth_weight, depth_render_weight, silhouette_weight: weights of the depth terms (module
+            docstring); :meth:`forward` then needs ``depth``.
+        silhouette_future: whether the silhouette term also takes the targets at t + dt (else t only).
     """
 
     def __init__(
@@ -178,6 +180,8 @@ class GafLoss(nn.Module):
         robot_now_weight: float = 0.0,
         depth_weight: float = 0.0,
         depth_render_weight: float = 0.0,
+        silhouette_weight: float = 0.0,
+        silhouette_future: bool = True,
     ) -> None:
         super().__init__()
         self.lpips_weight = lpips_weight
@@ -205,10 +209,15 @@ class GafLoss(nn.Module):
         if not robot_now_weight >= 0:
             raise ValueError(f"robot_now_weight must be >= 0, got {robot_now_weight}")
         self.robot_now_weight = float(robot_now_weight)
-        bad_depth = {k: w for k, w in (("depth", depth_weight), ("depth_render", depth_render_weight)) if not w >= 0}
+        self.depth_weights = {
+            "depth": float(depth_weight),
+            "depth_render": float(depth_render_weight),
+            "silhouette": float(silhouette_weight),
+        }
+        self.silhouette_future = bool(silhouette_future)
+        bad_depth = {k: w for k, w in self.depth_weights.items() if not w >= 0}
         if bad_depth:
             raise ValueError(f"depth loss weights must be >= 0, got {bad_depth}")
-        self.depth_weights = {"depth": float(depth_weight), "depth_render": float(depth_render_weight)}
 
     @property
     def uses_gripper(self) -> bool:
@@ -318,4 +327,9 @@ class GafLoss(nn.Module):
             if depth is None or depth.targets is None:
                 raise ValueError(f"depth_render_weight > 0 needs the target views' depth maps: {need}")
             terms["depth_render"] = rendered_depth_loss(depth.rendered, depth.alpha, depth.targets)
+        if self.depth_weights["silhouette"] > 0:
+            if depth is None or depth.targets is None:
+                raise ValueError(f"silhouette_weight > 0 needs the target views' depth maps: {need}")
+            times = slice(None) if self.silhouette_future else slice(0, 1)  # t and t + dt, or t
+            terms["silhouette"] = silhouette_loss(depth.alpha[:, times], depth.targets[:, times])
         return terms

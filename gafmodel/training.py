@@ -63,6 +63,9 @@ class WorldModelLossConfig:
         depth, depth_render: weights of the depth terms (:mod:`gafmodel.depth_supervision`: the input
             views' Gaussians against their depth maps at t, and the targets' rendered depth at t and
             t + dt; L1 in m; need a dataset with depth maps). Independent of ``motion_supervision``.
+        silhouette: weight of the targets' alpha against their surface masks at t and t + dt
+            (:func:`gafmodel.depth_supervision.silhouette_loss`, L1; needs a dataset with depth maps).
+        silhouette_future: whether the silhouette term also takes the targets at t + dt (else t only).
     """
 
     # Plain config fields: same-shape rows as the other config dataclasses, not copied logic.
@@ -78,6 +81,8 @@ class WorldModelLossConfig:
     robot_now: float = 0.0
     depth: float = 0.0
     depth_render: float = 0.0
+    silhouette: float = 0.0
+    silhouette_future: bool = True
 
     def gripper_weights(self) -> dict[str, float]:
         """``GafLoss`` keyword arguments of the motion supervision (all 0 without ``motion_supervision``)."""
@@ -97,6 +102,7 @@ class WorldModelLossConfig:
         return GafLoss(
             lpips_weight=self.lpips_weight, lpips="auto", pyramid=tuple(self.pyramid),
             robot_now_weight=self.robot_now, depth_weight=self.depth, depth_render_weight=self.depth_render,
+            silhouette_weight=self.silhouette, silhouette_future=self.silhouette_future,
             **self.gripper_weights(),
         )  # fmt: skip
 
@@ -414,7 +420,7 @@ def collate(samples: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tenso
 
 _LOSS_TERMS = (
     "gripper_flow", "gripper_depth", "gripper_future", "gripper_now", "gripper_token", "gripper_mask", "robot_now",
-    "depth", "depth_render",
+    "depth", "depth_render", "silhouette",
 )  # fmt: skip
 
 

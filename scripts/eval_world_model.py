@@ -224,7 +224,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             motion_supervision=not args.paper_loss, loss_gripper_flow=args.gripper_flow,
             loss_gripper_depth=args.gripper_depth, loss_gripper_future=args.gripper_future,
             loss_gripper_now=args.gripper_now, loss_robot_now=args.robot_now, loss_depth=args.depth,
-            loss_depth_render=args.depth_render, gripper_token=args.gripper_token,
+            loss_depth_render=args.depth_render, loss_silhouette=args.silhouette,
+            loss_silhouette_future=not args.silhouette_now_only, gripper_token=args.gripper_token,
             loss_gripper_token=args.gripper_token_weight, loss_gripper_mask=args.gripper_mask_weight,
         )  # fmt: skip
         print(f"wrote the world-model policy checkpoint {path}")

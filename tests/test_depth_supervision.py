@@ -16,6 +16,7 @@ from gafmodel.depth_supervision import (
     point_map_loss,
     pool_depth,
     rendered_depth_loss,
+    silhouette_loss,
 )
 from gafmodel.geometry import invert_transform, look_at
 from gafmodel.losses import GafLoss
@@ -91,25 +92,60 @@ def test_rendered_depth_loss_compares_the_expected_depth_where_covered():
         rendered_depth_loss(composited, alpha, target[:, :3])
 
 
+#: A 16 x 16 px camera at the origin looking along +z (12 px focal length).
+_WALL_K = torch.tensor([[[[12.0, 0, 7.5], [0, 12.0, 7.5], [0, 0, 1]]]])
+
+
+def _wall(x_max: float = 1.2, x_min: float = -1.2, n: int = 40, scale: float = 0.05) -> Gaussians:
+    """A wall of ``n x n`` grey Gaussians (opacity 0.99, isotropic ``scale`` m) at z = 2 m, x from ``x_min``
+    to ``x_max`` and y from ``x_min`` to ``-x_min`` (m, camera frame of :data:`_WALL_K`)."""
+    xs, ys = torch.meshgrid(torch.linspace(x_min, x_max, n), torch.linspace(x_min, -x_min, n), indexing="ij")
+    means = torch.stack([xs.flatten(), ys.flatten(), torch.full((n * n,), 2.0)], -1)[None]
+    N = means.shape[1]
+    return Gaussians(
+        means=means, delta_means=torch.zeros_like(means),
+        quats=torch.tensor([0.0, 0.0, 0.0, 1.0]).expand(1, N, 4), scales=torch.full((1, N, 3), scale),
+        opacities=torch.full((1, N), 0.99), colors=torch.full((1, N, 3), 0.5),
+    )  # fmt: skip
+
+
 def test_rendered_depth_of_a_wall_matches_its_depth():
     """The renderer's composited depth and the loss agree: a wall of Gaussians at z = 2 m in front of
     the camera renders an expected depth of 2 m."""
-    H = W = 16
-    n = 40
-    xs, ys = torch.meshgrid(torch.linspace(-1.2, 1.2, n), torch.linspace(-1.2, 1.2, n), indexing="ij")
-    means = torch.stack([xs.flatten(), ys.flatten(), torch.full((n * n,), 2.0)], -1)[None]
-    N = means.shape[1]
-    g = Gaussians(
-        means=means, delta_means=torch.zeros_like(means),
-        quats=torch.tensor([0.0, 0.0, 0.0, 1.0]).expand(1, N, 4), scales=torch.full((1, N, 3), 0.05),
-        opacities=torch.full((1, N), 0.99), colors=torch.full((1, N, 3), 0.5),
-    )  # fmt: skip
-    K = torch.tensor([[[[12.0, 0, 7.5], [0, 12.0, 7.5], [0, 0, 1]]]])
-    _, alpha, depth = g.render(K, torch.eye(4)[None, None], H, W, backend="torch")
+    _, alpha, depth = _wall().render(_WALL_K, torch.eye(4)[None, None], 16, 16, backend="torch")
     assert float(alpha.min()) > 0.9
     target = torch.full_like(depth, 2.0)
     assert float(rendered_depth_loss(depth, alpha, target)) < 0.02
     assert float(rendered_depth_loss(depth, alpha, target + 0.5)) == pytest.approx(0.5, abs=0.02)
+
+
+def test_silhouette_loss_compares_alpha_with_the_surface_mask():
+    # Two images: the first has returns in two of its four pixels, the second none (a padded future).
+    target = torch.tensor([[[1.0, 0.0], [2.0, 0.0]], [[0.0, 0.0], [0.0, 0.0]]])[None]  # (1, 2, 2, 2)
+    alpha = torch.tensor([[[0.9, 0.2], [0.5, 0.0]], [[0.7, 0.7], [0.7, 0.7]]])[None].requires_grad_(True)
+    loss = silhouette_loss(alpha, target)
+    assert float(loss.detach()) == pytest.approx((0.1 + 0.2 + 0.5 + 0.0) / 4, rel=1e-6)
+    loss.backward()
+    assert bool((alpha.grad[0, 1] == 0).all()) and float(alpha.grad[0, 0, 0, 0]) < 0 < float(alpha.grad[0, 0, 0, 1])
+    empty = silhouette_loss(alpha, torch.zeros_like(target))
+    assert float(empty.detach()) == 0.0 and empty.requires_grad
+    with pytest.raises(ValueError, match="one shape"):
+        silhouette_loss(alpha, target[..., :1])
+
+
+def test_silhouette_of_a_half_wall_rendered_by_the_rasterizer():
+    """The real renderer's alpha scores against a surface mask: a wall of Gaussians over the left half
+    of the image matches a target whose right half is sky, and a wall over the whole image does not."""
+    target = torch.zeros(1, 1, 16, 16)
+    target[..., :8] = 2.0
+
+    def wall(x_max: float) -> torch.Tensor:
+        g = _wall(x_max, x_min=-1.4, n=60, scale=0.03)
+        return g.render(_WALL_K, torch.eye(4)[None, None], 16, 16, backend="torch")[1]
+
+    half = silhouette_loss(wall(-0.08), target)  # the wall ends half a pixel left of the image's centre
+    full = silhouette_loss(wall(1.4), target)
+    assert float(half) < 0.08 and float(full) == pytest.approx(0.5, abs=0.03)
 
 
 def test_pool_depth_averages_only_pixels_with_depth():
@@ -142,6 +178,14 @@ def test_gaf_loss_adds_the_weighted_depth_terms():
     assert float(out["depth_render"]) == pytest.approx(0.2, rel=1e-4)
     assert float(out["loss"]) == pytest.approx(float(base["loss"]) + 0.5 * 0.06 + 2.0 * 0.2, rel=1e-4)
     assert "depth" not in base and not GafLoss(lpips=None).uses_depth
+    sil = GafLoss(lpips=None, silhouette_weight=3.0)(rendered, targets, means, depth=sup)
+    assert float(sil["silhouette"]) == 0.0  # every pixel has a return and alpha 1
+    assert set(sil) - set(base) == {"silhouette"}
+    # Half the alpha gone at t + dt: counted with the future (1/2 over both times), not at t only.
+    sup.alpha[:, 1] = 0.0
+    both = GafLoss(lpips=None, silhouette_weight=1.0)(rendered, targets, means, depth=sup)
+    now = GafLoss(lpips=None, silhouette_weight=1.0, silhouette_future=False)(rendered, targets, means, depth=sup)
+    assert float(both["silhouette"]) == pytest.approx(0.5) and float(now["silhouette"]) == 0.0
 
 
 def test_gaf_loss_refuses_depth_weights_without_depth_maps():
@@ -151,6 +195,10 @@ def test_gaf_loss_refuses_depth_weights_without_depth_maps():
     no_targets = DepthSupervision(sup.inputs, sup.K_inputs, sup.T_cam_from_world_inputs, None, sup.rendered, sup.alpha)
     with pytest.raises(ValueError, match="depth_render_weight > 0 needs the target views' depth maps"):
         GafLoss(lpips=None, depth_render_weight=1.0)(rendered, targets, means, depth=no_targets)
+    with pytest.raises(ValueError, match="silhouette_weight > 0 needs the target views' depth maps"):
+        GafLoss(lpips=None, silhouette_weight=1.0)(rendered, targets, means, depth=no_targets)
+    with pytest.raises(ValueError, match="depth loss weights must be >= 0"):
+        GafLoss(lpips=None, silhouette_weight=-1.0)
     with pytest.raises(ValueError, match="depth loss weights must be >= 0"):
         GafLoss(lpips=None, depth_weight=-1.0)
     with pytest.raises(ValueError, match="depth loss weights must be >= 0"):

@@ -103,9 +103,9 @@ def test_depth_terms_train_and_the_geometry_is_scored(tmp_path: Path, capsys) ->
     data = _dataset(tmp_path / "ds", robot=True, depth=True)
     out = tmp_path / "eval"
     result = _script["main"](["--dataset", str(data), "--val-episodes", "1", "--steps", "2", "--depth", "1",
-                              "--depth-render", "1", "--lpips-weight", "0", "--threads", "1",
-                              "--out", str(out)])  # fmt: skip
-    assert {"depth", "depth_render"} <= set(result["curve"][-1])
+                              "--depth-render", "1", "--silhouette", "1", "--lpips-weight", "0",
+                              "--threads", "1", "--out", str(out)])  # fmt: skip
+    assert {"depth", "depth_render", "silhouette"} <= set(result["curve"][-1])
     for r in result["pairs"]:
         assert r["depth_mm_now"] >= 0 and 0 <= r["covered_now"] <= 1 and r["inputs_point_mm"] > 0
     assert "depth (rendered against the dataset's depth maps" in capsys.readouterr().out
@@ -114,7 +114,7 @@ def test_depth_terms_train_and_the_geometry_is_scored(tmp_path: Path, capsys) ->
     assert Image.open(out / "heldout.png").size[1] == 16 + 8 * SIZE  # colour and depth rows, t and t+dt
     # Without depth maps the depth terms are refused in one line, before any training.
     plain = _dataset(tmp_path / "plain")
-    with pytest.raises(SystemExit, match=r"--depth / --depth-render need depth maps") as e:
+    with pytest.raises(SystemExit, match=r"--depth / --depth-render / --silhouette need depth maps") as e:
         _script["main"](["--dataset", str(plain), "--val-episodes", "1", "--steps", "2", "--depth", "1",
                          "--lpips-weight", "0", "--threads", "1", "--out", str(out)])  # fmt: skip
     assert "\n" not in str(e.value)

@@ -195,7 +195,7 @@ def test_world_model_stage_reads_depth_maps_at_the_frame_index(tiny_png_dataset,
     cfg = _config(stage="world_model", loss_depth=1.0, loss_depth_render=1.0)
     policy = GafPolicy(cfg, dataset_meta=SimpleNamespace(root=data))
     b = syn.batch(2, SIZE, time_steps=2)
-    with pytest.raises(GafDataError, match=r"loss_depth / loss_depth_render > 0 but the batch has neither depth"):
+    with pytest.raises(GafDataError, match=r"loss_depth_render / loss_silhouette > 0 but the batch has neither depth"):
         policy.forward(b)
     b["index"] = torch.tensor([7, 2])
     inputs, targets = cfg.world_model_cameras, ["wrist", "novel_0"]
@@ -209,6 +209,16 @@ def test_world_model_stage_reads_depth_maps_at_the_frame_index(tiny_png_dataset,
     assert torch.isfinite(loss) and info["depth"] > 0 and info["depth_render"] >= 0
     loss.backward()
     assert "depth" not in GafPolicy(_config(stage="world_model")).forward(b)[1]
+    # The silhouette term alone reads the targets' depth maps only.
+    sil = GafPolicy(_config(stage="world_model", loss_silhouette=1.0), dataset_meta=SimpleNamespace(root=data))
+    d_in, d_tg = sil._depth_maps(b, inputs, targets)
+    assert d_in is None and d_tg.shape == (2, 2, 2, SIZE, SIZE)
+    loss, info = sil.forward(b)
+    assert 0 <= info["silhouette"] <= 1 and "depth_render" not in info and "depth" not in info
+    # At t only, the maps at t + dt are not read.
+    now_only = _config(stage="world_model", loss_silhouette=1.0, loss_silhouette_future=False)
+    d_tg = GafPolicy(now_only, dataset_meta=SimpleNamespace(root=data))._depth_maps(b, inputs, targets)[1]
+    assert d_tg[:, 0, 0, 0, 0].tolist() == pytest.approx([0.8, 0.3]) and float(d_tg[:, 1].abs().max()) == 0.0
     # A dataset without depth maps is refused when the policy is made, in one line naming the cameras.
     meta = SimpleNamespace(root=tiny_png_dataset, features={})
     with pytest.raises(GafDataError, match=r"need depth maps \(depth.<cam>\) of \['front_left', 'front_right'\]") as e:
@@ -216,6 +226,8 @@ def test_world_model_stage_reads_depth_maps_at_the_frame_index(tiny_png_dataset,
     assert "\n" not in str(e.value)
     with pytest.raises(GafDataError, match=r"need depth maps \(depth.<cam>\) of \['left', 'wrist'\]"):
         GafPolicy(_config(stage="world_model", loss_depth_render=1.0), dataset_meta=meta)
+    with pytest.raises(GafDataError, match=r"need depth maps \(depth.<cam>\) of \['left', 'wrist'\]"):
+        GafPolicy(_config(stage="world_model", loss_silhouette=1.0), dataset_meta=meta)
 
 
 def test_world_model_stage_starts_at_the_rig_geometry_once():

@@ -116,6 +116,12 @@ class GafConfig(PreTrainedConfig):
             m): the input views' Gaussians against their depth maps at t, and the target views' rendered
             depth at t and t + dt, from the dataset's ``depth.<cam>`` (written by the PyBullet converter
             and by ROS conversions with depth streams). Not in the paper; 0 by default.
+        loss_silhouette: weight of the target views' rendered alpha against their surface masks (1
+            where the depth map has a return) at t and t + dt (``gafmodel.depth_supervision``, L1):
+            the arm's outline against a background of its colour, and against floaters over the
+            background. Needs complete depth (a simulator's). Not in the paper; 0 by default.
+        loss_silhouette_future: whether the silhouette term also takes the targets at t + dt (else
+            only at t).
         gripper_token: the world model's gripper token (``gafmodel.gripper_motion``, not in the paper):
             ``off`` (every motion from the dense head, the paper), ``images`` or ``images+state`` (one
             rigid motion of the gripper over dt, from the decoder tokens and, with ``+state``, the
@@ -176,6 +182,8 @@ class GafConfig(PreTrainedConfig):
     loss_robot_now: float = _LOSS.robot_now
     loss_depth: float = _LOSS.depth
     loss_depth_render: float = _LOSS.depth_render
+    loss_silhouette: float = _LOSS.silhouette
+    loss_silhouette_future: bool = _LOSS.silhouette_future
     gripper_token: str = _WORLD_MODEL.gripper_token
     token_cameras: list[str] = field(default_factory=list)
     loss_gripper_token: float = _LOSS.gripper_token
@@ -276,7 +284,8 @@ class GafConfig(PreTrainedConfig):
             motion_supervision=self.motion_supervision, gripper_flow=self.loss_gripper_flow,
             gripper_depth=self.loss_gripper_depth, gripper_future=self.loss_gripper_future,
             gripper_now=self.loss_gripper_now, robot_now=self.loss_robot_now, depth=self.loss_depth,
-            depth_render=self.loss_depth_render,
+            depth_render=self.loss_depth_render, silhouette=self.loss_silhouette,
+            silhouette_future=self.loss_silhouette_future,
             gripper_token=self.loss_gripper_token, gripper_mask=self.loss_gripper_mask,
         )  # fmt: skip
 

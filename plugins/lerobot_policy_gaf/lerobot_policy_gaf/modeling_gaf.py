@@ -82,16 +82,21 @@ def _resolve_checkpoint(path: str) -> Path:
 
 def _require_depth(ds: Any, cameras: Sequence[str] | None, inputs: Sequence[str] = ()) -> None:
     """:class:`GafDataError` unless the gaf dataset ``ds`` (:class:`gafdata.reader.GafDataset`) stores depth
-    maps of ``cameras`` (None: of every camera but ``inputs``, the default targets; ``loss_depth`` /
-    ``loss_depth_render``)."""
+    maps of ``cameras`` (None: of every camera but ``inputs``, the default targets; ``loss_depth``,
+    ``loss_depth_render``, ``loss_silhouette``)."""
     want = list(cameras) if cameras is not None else [c for c in ds.camera_names if c not in inputs]
     missing = [c for c in want if c not in ds.depth_cameras]
     if missing:
         raise GafDataError(
-            f"{ds.root}: policy.loss_depth / loss_depth_render > 0 need depth maps (depth.<cam>) of {missing}, "
-            f"but the dataset has them for {ds.depth_cameras or 'no camera'}; convert the PyBullet demos again "
-            "with this gafdata (masks on), or set both to 0"
+            f"{ds.root}: policy.loss_depth / loss_depth_render / loss_silhouette > 0 need depth maps (depth.<cam>) "
+            f"of {missing}, but the dataset has them for {ds.depth_cameras or 'no camera'}; convert the PyBullet "
+            "demos again with this gafdata (masks on), or set them to 0"
         )
+
+
+def _targets_depth(config: GafConfig) -> bool:
+    """Whether a loss term reads the target views' depth maps (``loss_depth_render``, ``loss_silhouette``)."""
+    return config.loss_depth_render > 0 or config.loss_silhouette > 0
 
 
 def _require_robot_masks(root: Path) -> None:
@@ -148,13 +153,13 @@ class GafPolicy(PreTrainedPolicy):
         self._targets_root: Path | None = None
         self._targets_dataset: Any = None
         world_model_stage = config.stage == "world_model" and dataset_meta is not None
-        if world_model_stage and (config.loss_robot_now > 0 or config.loss_depth > 0 or config.loss_depth_render > 0):
+        if world_model_stage and (config.loss_robot_now > 0 or config.loss_depth > 0 or _targets_depth(config)):
             self._targets_root = Path(dataset_meta.root)
         if world_model_stage and config.loss_robot_now > 0:
             _require_robot_masks(Path(dataset_meta.root))
         if world_model_stage and config.loss_depth > 0:
             _require_depth(self._training_dataset(), config.world_model_cameras)
-        if world_model_stage and config.loss_depth_render > 0:
+        if world_model_stage and _targets_depth(config):
             _require_depth(self._training_dataset(), config.target_cameras, config.world_model_cameras)
         self.config: GafConfig = config
         self._layout = calibration_layout(config.calibration_names) if config.calibration_names else {}
@@ -350,7 +355,7 @@ class GafPolicy(PreTrainedPolicy):
         future_ok = future_ok.to(pair.targets.device)
         if cfg.loss_robot_now > 0:
             pair.robot_masks_targets = self._robot_masks(batch, pair.target_names).to(pair.targets.device)
-        if cfg.loss_depth > 0 or cfg.loss_depth_render > 0:
+        if cfg.loss_depth > 0 or _targets_depth(cfg):
             d_in, d_tg = self._depth_maps(batch, pair.input_names, pair.target_names)
             pair.depth_inputs = None if d_in is None else d_in.to(pair.targets.device)
             pair.depth_targets = None if d_tg is None else d_tg.to(pair.targets.device)
@@ -385,16 +390,21 @@ class GafPolicy(PreTrainedPolicy):
     ) -> tuple[Tensor | None, Tensor | None]:
         """The depth maps (camera z, m; 0 without a return) of the ``inputs`` at t ``(B, V, H, W)`` (with
         ``loss_depth``) and of the ``targets`` at t and t + dt ``(B, 2, M, H, W)`` (with
-        ``loss_depth_render``; 0 past the episode's end), else None, read from the training dataset at
-        the batch's frame ``index`` (LeRobot's batches lack ``depth.*``)."""
-        ds, rows = self._training_rows(batch, "policy.loss_depth / loss_depth_render > 0", "depth.<cam>")
+        ``loss_depth_render`` or ``loss_silhouette``; 0 past the episode's end, and at t + dt when no term
+        reads it), else None, read from the training dataset at the batch's frame ``index`` (LeRobot's
+        batches lack ``depth.*``)."""
+        ds, rows = self._training_rows(
+            batch, "policy.loss_depth / loss_depth_render / loss_silhouette > 0", "depth.<cam>"
+        )
         d_in = d_tg = None
         if self.config.loss_depth > 0:
             d_in = torch.from_numpy(np.stack([ds.depth(c, rows) for c in inputs], 1))
-        if self.config.loss_depth_render > 0:
-            later, ok = ds.later_rows(rows, self.config.dt_frames)
+        if _targets_depth(self.config):
             now = np.stack([ds.depth(c, rows) for c in targets], 1)
-            fut = np.stack([ds.depth(c, later) for c in targets], 1) * ok[:, None, None, None]
+            fut = np.zeros_like(now)  # no return: read by no term (the silhouette at t only)
+            if self.config.loss_depth_render > 0 or self.config.loss_silhouette_future:
+                later, ok = ds.later_rows(rows, self.config.dt_frames)
+                fut = np.stack([ds.depth(c, later) for c in targets], 1) * ok[:, None, None, None]
             d_tg = torch.from_numpy(np.stack([now, fut], 1))
         return d_in, d_tg
 
