@@ -106,9 +106,9 @@ def silhouette_loss(alpha: Tensor, target: Tensor) -> Tensor:
     has. Pooled depth maps (:func:`pool_depth`) mark a box as surface when any of its pixels is."""
     if alpha.shape != target.shape:
         raise ValueError(f"alpha and target must have one shape, got {tuple(alpha.shape)}, {tuple(target.shape)}")
-    surface = (target > 0).to(alpha.dtype)
-    has_any = surface.flatten(-2).amax(-1, keepdim=True)[..., None]  # (B, ..., 1, 1): 1 where any return
-    return masked_mean((alpha - surface).abs(), has_any.expand_as(alpha) > 0)
+    surface = target > 0
+    has_any = surface.flatten(-2).any(-1)[..., None, None]  # (B, ..., 1, 1): images with a return
+    return masked_mean((alpha - surface.to(alpha.dtype)).abs(), has_any.expand_as(surface))
 
 
 def expected_depth(depth: Tensor, alpha: Tensor, min_alpha: float = 0.5) -> Tensor:

@@ -88,10 +88,14 @@ def _require_depth(ds: Any, cameras: Sequence[str] | None, inputs: Sequence[str]
     missing = [c for c in want if c not in ds.depth_cameras]
     if missing:
         raise GafDataError(
-            f"{ds.root}: policy.loss_depth / loss_depth_render / loss_silhouette > 0 need depth maps (depth.<cam>) "
-            f"of {missing}, but the dataset has them for {ds.depth_cameras or 'no camera'}; convert the PyBullet "
-            "demos again with this gafdata (masks on), or set them to 0"
+            f"{ds.root}: {_DEPTH_TERMS} need depth maps (depth.<cam>) of {missing}, but the dataset has them "
+            f"for {ds.depth_cameras or 'no camera'}; convert the PyBullet demos again with this gafdata (masks "
+            "on), or set them to 0"
         )
+
+
+#: The options whose terms read the dataset's depth maps, as the refusals name them.
+_DEPTH_TERMS = "policy.loss_depth / loss_depth_render / loss_silhouette > 0"
 
 
 def _targets_depth(config: GafConfig) -> bool:
@@ -393,9 +397,7 @@ class GafPolicy(PreTrainedPolicy):
         ``loss_depth_render`` or ``loss_silhouette``; 0 past the episode's end, and at t + dt when no term
         reads it), else None, read from the training dataset at the batch's frame ``index`` (LeRobot's
         batches lack ``depth.*``)."""
-        ds, rows = self._training_rows(
-            batch, "policy.loss_depth / loss_depth_render / loss_silhouette > 0", "depth.<cam>"
-        )
+        ds, rows = self._training_rows(batch, _DEPTH_TERMS, "depth.<cam>")
         d_in = d_tg = None
         if self.config.loss_depth > 0:
             d_in = torch.from_numpy(np.stack([ds.depth(c, rows) for c in inputs], 1))
