@@ -112,6 +112,14 @@ def load_world_model(path: Path) -> tuple[GafModelConfig, dict[str, torch.Tensor
     return GafModelConfig.from_dict(ckpt["config"]), ckpt["state_dict"]
 
 
+def load_saved_model(path: str | Path) -> GaussianActionField:
+    """:func:`load_world_model`'s config and weights as a :class:`GaussianActionField`."""
+    config, state = load_world_model(Path(path))
+    model = GaussianActionField(config)
+    model.load_state_dict(state)
+    return model
+
+
 def into_policy(model: GaussianActionField, src: Path, dst: Path) -> Path:
     """Save the GAF policy checkpoint ``src`` with ``model`` as its world model to ``dst``
     (its processors are copied); the GAF architectures must match, except for the kind of gripper token

@@ -76,6 +76,11 @@ def add_loss_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument(
         "--silhouette-now-only", action="store_true", help="the silhouette term at t only, not at t+dt",
     )  # fmt: skip
+    m = _DEFAULT.robot_motion
+    ap.add_argument(
+        "--robot-motion", type=float, default=m,
+        help=f"weight of the robot's chamfer distance at t+dt (needs robot masks and depth.<cam>; default {m})",
+    )  # fmt: skip
     ap.add_argument("--paper-loss", action="store_true", help="no motion supervision: the paper's loss only")
     tw, mw = _DEFAULT.gripper_token, _DEFAULT.gripper_mask
     ap.add_argument(
@@ -88,13 +93,16 @@ def add_loss_arguments(ap: argparse.ArgumentParser) -> None:
 
 def loss_data_problem(args: argparse.Namespace, sample: dict, where: str) -> str | None:
     """Why :func:`add_loss_arguments`' weights cannot train on ``sample`` (a pair of ``where``), or None:
-    the depth terms need its ``depth``, the robot term its ``robot_masks``."""
+    the depth terms need its ``depth``, the robot term its ``robot_masks``, the robot motion both."""
     if (args.depth > 0 or args.depth_render > 0 or args.silhouette > 0) and "depth" not in sample:
         return (f"{where}: --depth / --depth-render / --silhouette need depth maps of every camera (depth.<cam>); "
                 "convert the PyBullet demos again with this gafdata, or set them to 0")  # fmt: skip
     if args.robot_now > 0 and "robot_masks" not in sample:
         return (f"{where}: --robot-now needs robot masks (meta/gaf.json has_robot_masks); convert the "
                 "PyBullet demos again with this gafdata, or set it to 0")  # fmt: skip
+    if args.robot_motion > 0 and ("robot_masks" not in sample or "depth" not in sample):
+        return (f"{where}: --robot-motion needs robot masks (meta/gaf.json has_robot_masks) and depth maps "
+                "(depth.<cam>); convert the PyBullet demos again with this gafdata, or set it to 0")  # fmt: skip
     return None
 
 
@@ -107,7 +115,7 @@ def loss_config(args: argparse.Namespace, motion_supervision: bool = True) -> Wo
         motion_supervision=motion_supervision and not args.paper_loss,
         gripper_flow=args.gripper_flow, gripper_depth=args.gripper_depth, gripper_future=args.gripper_future,
         gripper_now=args.gripper_now, robot_now=args.robot_now, depth=args.depth, depth_render=args.depth_render,
-        silhouette=args.silhouette, silhouette_future=not args.silhouette_now_only,
+        silhouette=args.silhouette, silhouette_future=not args.silhouette_now_only, robot_motion=args.robot_motion,
         gripper_token=args.gripper_token_weight, gripper_mask=args.gripper_mask_weight,
     )  # fmt: skip
 

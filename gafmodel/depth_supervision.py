@@ -58,16 +58,20 @@ class DepthSupervision:
     alpha: Tensor
 
 
-def depth_points(depth: Tensor, K: Tensor, T_cam_from_world: Tensor) -> Tensor:
-    """Surface points ``(B, V * H * W, 3)`` in the first view's camera frame (m) of depth maps
-    ``depth (B, V, H, W)`` (camera z, m) seen by views ``K (B, V, 3, 3)``, ``T_cam_from_world
-    (B, V, 4, 4)``; flat index ``v * H * W + y * W + x``, as :class:`gafmodel.world_model.Gaussians`.
-    Pixel centres sit at integer coordinates. Points of pixels without depth are at their camera."""
+def depth_points(
+    depth: Tensor, K: Tensor, T_cam_from_world: Tensor, T_ref_from_world: Tensor | None = None
+) -> Tensor:
+    """Surface points ``(B, V * H * W, 3)`` in the first view's camera frame (m; or in the frame of
+    ``T_ref_from_world (B, 4, 4)`` when given) of depth maps ``depth (B, V, H, W)`` (camera z, m) seen by
+    views ``K (B, V, 3, 3)``, ``T_cam_from_world (B, V, 4, 4)``; flat index ``v * H * W + y * W + x``, as
+    :class:`gafmodel.world_model.Gaussians`. Pixel centres sit at integer coordinates. Points of pixels
+    without depth are at their camera."""
     B, V, H, W = depth.shape
     rays = pixel_rays(K.to(depth.dtype), H, W)  # (B, V, 3, H, W), unit length
     p_cam = (rays / rays[:, :, 2:3] * depth[:, :, None]).flatten(3).transpose(-1, -2)  # (B, V, H * W, 3)
     T = T_cam_from_world.to(depth.dtype)
-    p0 = transform_points(T[:, :1] @ invert_transform(T), p_cam)  # into the first view's frame
+    T_ref = T[:, :1] if T_ref_from_world is None else T_ref_from_world.to(depth.dtype)[:, None]
+    p0 = transform_points(T_ref @ invert_transform(T), p_cam)  # into the reference (first) view's frame
     return p0.reshape(B, V * H * W, 3)
 
 

@@ -20,6 +20,7 @@ from gafmodel.depth_supervision import depth_points, expected_depth
 from gafmodel.init_action import init_action
 from gafmodel.metrics import image_metrics, mean_metrics, psnr
 from gafmodel.motion_supervision import pair_gripper_targets
+from gafmodel.robot_motion import RobotMotionTargets, robot_motion_loss
 from gafmodel.world_model import (
     DEFAULT_INPUT_CAMERAS,
     GaussianActionField,
@@ -103,6 +104,8 @@ def evaluate_pairs(
                 row["psnr_future_arm_static"] = masked_psnr(static, batch.targets[:, 1], arm[:, 1])
         if batch.depth_targets is not None:
             row.update(depth_metrics(g, batch, alpha, depth, arm))
+        if batch.robot_motion is not None:
+            row.update(robot_motion_metrics(g, batch.robot_motion))
         # Init action vs the recorded end-effector motion, from the gripper's pixels as a rollout finds
         # them (the mesh at the current pose; the dataset's masks when there is no state).
         mask_in = None
@@ -181,6 +184,18 @@ def depth_metrics(
         if int(valid.sum()) > 0:
             out["inputs_point_mm"] = float((g.means - points).norm(dim=-1)[valid].mean() * 1e3)
     return out
+
+
+def robot_motion_metrics(g: Gaussians, targets: RobotMotionTargets) -> dict[str, float]:
+    """Where the robot's Gaussians go over dt (:mod:`gafmodel.robot_motion`): ``robot_chamfer_mm``, the
+    chamfer distance (mm, each side capped at 100 mm as in the loss) of the robot's Gaussians at t + dt
+    to the robot's surface at t + dt, and ``robot_chamfer_static_mm`` the same of the Gaussians left at t
+    (the static copy); empty without robot Gaussians or surface points."""
+    if int(targets.source.sum()) == 0 or int(targets.surface()[1].sum()) == 0:
+        return {}
+    moved = robot_motion_loss(g.means, g.delta_means, targets, max_points=4096)
+    static = robot_motion_loss(g.means, torch.zeros_like(g.delta_means), targets, max_points=4096)
+    return {"robot_chamfer_mm": float(moved) * 1e3, "robot_chamfer_static_mm": float(static) * 1e3}
 
 
 def arm_masks(
@@ -318,11 +333,20 @@ def gripper_gain(rows: Sequence[dict[str, Any]], n_boot: int = 10_000, seed: int
     correlated; with few held-out episodes that interval is rough, with one it is a point);
     ``episodes`` maps each episode to its mean gain, ``below_zero`` counts pairs with a negative gain.
     """
-    keys = ("psnr_future_gripper", "psnr_future_gripper_static")
-    ok = [r for r in rows if all(r.get(k) is not None for k in keys)]
+    return region_gain(rows, "psnr_future_gripper", "psnr_future_gripper_static", n_boot, seed)
+
+
+def region_gain(
+    rows: Sequence[dict[str, Any]], key: str, static_key: str, n_boot: int = 10_000, seed: int = 0
+) -> dict[str, Any] | None:
+    """``row[key] - row[static_key]`` paired over the ``rows`` that have both, summarised as
+    :func:`gripper_gain` (e.g. the arm's PSNR at t + dt, ``psnr_future_arm`` against
+    ``psnr_future_arm_static``; the robot's chamfer, ``robot_chamfer_mm`` against
+    ``robot_chamfer_static_mm``), or None when no row has them."""
+    ok = [r for r in rows if r.get(key) is not None and r.get(static_key) is not None]
     if not ok:
         return None
-    gains = [r["psnr_future_gripper"] - r["psnr_future_gripper_static"] for r in ok]
+    gains = [r[key] - r[static_key] for r in ok]
     episodes = [r["episode"] for r in ok]
     per_ep = {str(e): float(np.mean([g for g, x in zip(gains, episodes, strict=True) if x == e]))
               for e in sorted(set(episodes))}  # fmt: skip

@@ -25,6 +25,10 @@ Depth terms (not in the paper; 0 by default): ``depth_weight``, ``depth_render_w
 ``silhouette_weight`` add the terms of :mod:`gafmodel.depth_supervision` (the input views' Gaussians
 against their depth maps at t; the targets' rendered depth at t and t + dt; the targets' alpha against
 their surface masks at t and t + dt), from a dataset's depth maps (``depth.<cam>``).
+
+Robot motion (not in the paper; 0 by default): ``robot_motion_weight`` adds the chamfer distance of
+the robot's Gaussians at t + dt to the robot's surface at t + dt (:mod:`gafmodel.robot_motion`), from
+a dataset's robot masks and depth maps.
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ from gafmodel.motion_supervision import (
     gripper_token_losses,
     masked_mse,
 )
+from gafmodel.robot_motion import RobotMotionTargets, robot_motion_loss
 
 if TYPE_CHECKING:
     from gafmodel.world_model import Gaussians
@@ -143,7 +148,7 @@ class GafLoss(nn.Module):
     gripper targets also ``gripper_flow`` (m), ``gripper_depth`` (m), ``gripper_future`` and
     ``gripper_now`` (MSE), each
     computed (and reported) only when its weight is positive; ``robot_now`` (MSE), ``depth`` and
-    ``depth_render`` (m) and ``silhouette`` (alpha L1) likewise.
+    ``depth_render`` (m), ``silhouette`` (alpha L1) and ``robot_motion`` (m) likewise.
 
     Args:
         lpips_weight: lambda (paper 0.05); 0 disables LPIPS.
@@ -162,6 +167,9 @@ class GafLoss(nn.Module):
         depth_weight, depth_render_weight, silhouette_weight: weights of the depth terms (module
             docstring); :meth:`forward` then needs ``depth``.
         silhouette_future: whether the silhouette term also takes the targets at t + dt (else t only).
+        robot_motion_weight: weight of the robot's chamfer distance at t + dt
+            (:func:`gafmodel.robot_motion.robot_motion_loss`, m); :meth:`forward` then needs
+            ``robot_motion``.
     """
 
     def __init__(
@@ -182,6 +190,7 @@ class GafLoss(nn.Module):
         depth_render_weight: float = 0.0,
         silhouette_weight: float = 0.0,
         silhouette_future: bool = True,
+        robot_motion_weight: float = 0.0,
     ) -> None:
         super().__init__()
         self.lpips_weight = lpips_weight
@@ -209,6 +218,9 @@ class GafLoss(nn.Module):
         if not robot_now_weight >= 0:
             raise ValueError(f"robot_now_weight must be >= 0, got {robot_now_weight}")
         self.robot_now_weight = float(robot_now_weight)
+        if not robot_motion_weight >= 0:
+            raise ValueError(f"robot_motion_weight must be >= 0, got {robot_motion_weight}")
+        self.robot_motion_weight = float(robot_motion_weight)
         self.depth_weights = {
             "depth": float(depth_weight),
             "depth_render": float(depth_render_weight),
@@ -243,11 +255,12 @@ class GafLoss(nn.Module):
         gaussians: Gaussians | None = None,
         robot_masks: Tensor | None = None,
         depth: DepthSupervision | None = None,
+        robot_motion: RobotMotionTargets | None = None,
     ) -> dict[str, Tensor]:
         """``delta_means (B, N, 3)`` and ``gripper`` are needed when a gripper weight is positive;
         ``gaussians`` (the model's output) for the gripper token's terms; ``robot_masks (B, T, M, H, W)``
         (the robot's pixels in the targets at t, T >= 1) when ``robot_now_weight`` is positive; ``depth``
-        when a depth weight is."""
+        when a depth weight is; ``delta_means`` and ``robot_motion`` when ``robot_motion_weight`` is."""
         if rendered.shape != targets.shape or rendered.dim() != 6 or rendered.shape[1] != 2:
             raise ValueError(f"rendered and targets must both be (B, 2, M, 3, H, W), got "
                              f"{tuple(rendered.shape)} and {tuple(targets.shape)}")  # fmt: skip
@@ -277,6 +290,16 @@ class GafLoss(nn.Module):
             robot = masked_mse(rendered[:, 0], targets[:, 0], robot_masks[:, 0])
             total = total + self.robot_now_weight * robot
             out["robot_now"] = robot.detach()
+        if self.robot_motion_weight > 0:
+            if robot_motion is None or delta_means is None:
+                raise ValueError(
+                    "robot_motion_weight > 0 needs delta_means and the robot's masks and depth maps at t and "
+                    "t + dt (RobotMotionTargets): a dataset with robot masks and depth maps (PyBullet demos "
+                    "converted by this gafdata)"
+                )
+            rm = robot_motion_loss(means, delta_means, robot_motion)
+            total = total + self.robot_motion_weight * rm
+            out["robot_motion"] = rm.detach()
         if self.uses_depth:
             for k, v in self._depth_terms(means, depth).items():
                 total = total + self.depth_weights[k] * v

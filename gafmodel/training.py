@@ -66,6 +66,9 @@ class WorldModelLossConfig:
         silhouette: weight of the targets' alpha against their surface masks at t and t + dt
             (:func:`gafmodel.depth_supervision.silhouette_loss`, L1; needs a dataset with depth maps).
         silhouette_future: whether the silhouette term also takes the targets at t + dt (else t only).
+        robot_motion: weight of the robot's chamfer distance at t + dt
+            (:func:`gafmodel.robot_motion.robot_motion_loss`, m; needs a dataset with robot masks and
+            depth maps). Independent of ``motion_supervision``.
     """
 
     # Plain config fields: same-shape rows as the other config dataclasses, not copied logic.
@@ -83,6 +86,7 @@ class WorldModelLossConfig:
     depth_render: float = 0.0
     silhouette: float = 0.0
     silhouette_future: bool = True
+    robot_motion: float = 0.0
 
     def gripper_weights(self) -> dict[str, float]:
         """``GafLoss`` keyword arguments of the motion supervision (all 0 without ``motion_supervision``)."""
@@ -103,7 +107,7 @@ class WorldModelLossConfig:
             lpips_weight=self.lpips_weight, lpips="auto", pyramid=tuple(self.pyramid),
             robot_now_weight=self.robot_now, depth_weight=self.depth, depth_render_weight=self.depth_render,
             silhouette_weight=self.silhouette, silhouette_future=self.silhouette_future,
-            **self.gripper_weights(),
+            robot_motion_weight=self.robot_motion, **self.gripper_weights(),
         )  # fmt: skip
 
 
@@ -250,7 +254,8 @@ def pair_loss(
 ) -> dict[str, torch.Tensor]:
     """``loss_fn``'s terms of the renders of :func:`render_pair`; the motion supervision's targets come
     from the states at t and t + dt (gripper ``mesh``), none where ``future_ok (B,)`` is False; the depth
-    terms' from ``batch.depth_inputs`` and ``batch.depth_targets``."""
+    terms' from ``batch.depth_inputs`` and ``batch.depth_targets``, the robot motion's from
+    ``batch.robot_motion``."""
     gripper = None
     if loss_fn.uses_gripper:
         w = loss_fn.gripper_weights
@@ -269,8 +274,12 @@ def pair_loss(
         depth = DepthSupervision(
             batch.depth_inputs, batch.K_inputs, batch.T_cam_from_world_inputs, targets, out.depth, out.alpha
         )
+    robot_motion = batch.robot_motion
+    if robot_motion is not None and future_ok is not None:  # no surface to reach past the episode's end
+        robot_motion = robot_motion.without_future(future_ok)
     return loss_fn(out.rgb, batch.targets, out.gaussians.means, out.gaussians.delta_means, gripper,
-                   gaussians=out.gaussians, robot_masks=batch.robot_masks_targets, depth=depth)  # fmt: skip
+                   gaussians=out.gaussians, robot_masks=batch.robot_masks_targets, depth=depth,
+                   robot_motion=robot_motion)  # fmt: skip
 
 
 def world_model_step(

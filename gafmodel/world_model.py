@@ -32,6 +32,7 @@ from gafmodel.geometry import (
 )
 from gafmodel.gripper_motion import GripperMotionHead, blend_gripper_motion, rigid_motion
 from gafmodel.heads import MAX_PRIOR_VIEWS, GaussianHeads
+from gafmodel.robot_motion import RobotMotionTargets
 
 # Real spherical-harmonics basis constants, degrees 1..3 (degree 0 is the DC logit itself).
 _SH_C1 = 0.4886025119029199
@@ -367,7 +368,9 @@ class PairBatch:
     robot's pixels (arm, hand, fingers) in the target views at t (``T = 1``) or at t and t + dt
     (``T = 2``), or None (a dataset without robot masks); ``depth_inputs (B, V, H, W)`` the input views'
     depth maps at t and ``depth_targets (B, 2, M, H, W)`` the targets' at t and t + dt (camera z, m; 0
-    without a return), or None (a dataset without depth maps, :mod:`gafmodel.depth_supervision`).
+    without a return), or None (a dataset without depth maps, :mod:`gafmodel.depth_supervision`);
+    ``robot_motion``: the input views' robot pixels at t and their robot masks and depth at t + dt
+    (:class:`gafmodel.robot_motion.RobotMotionTargets`), or None (a dataset without both).
     """
 
     inputs: Tensor
@@ -384,6 +387,7 @@ class PairBatch:
     robot_masks_targets: Tensor | None = None
     depth_inputs: Tensor | None = None
     depth_targets: Tensor | None = None
+    robot_motion: RobotMotionTargets | None = None
 
     def to(self, device: torch.device | str) -> PairBatch:
         return dataclasses.replace(
@@ -391,7 +395,7 @@ class PairBatch:
             **{
                 f.name: getattr(self, f.name).to(device)
                 for f in dataclasses.fields(self)
-                if isinstance(getattr(self, f.name), Tensor)
+                if isinstance(getattr(self, f.name), Tensor | RobotMotionTargets)
             },
         )
 
@@ -435,7 +439,8 @@ def split_pair(
     ``token_cameras`` (at t) feed the gripper token only and may also be targets. The sample's
     ``robot_masks`` (``(T, C, H, W)``, T = 1 or 2 times from t), where present, become the targets'
     ``robot_masks_targets``; its ``depth`` (``(2, C, H, W)``, m) the inputs' ``depth_inputs`` (at t) and
-    the targets' ``depth_targets``.
+    the targets' ``depth_targets``; both together (robot masks at t and t + dt) the ``robot_motion``
+    targets (the inputs' robot pixels at t and their robot surface at t + dt).
     """
     images = sample["images"]
     batched = images.dim() == 6
@@ -463,6 +468,13 @@ def split_pair(
     robot = sample.get("robot_masks")
     depth = sample.get("depth")
     depth = None if depth is None else b(depth).float()
+    robot_motion = None
+    if robot is not None and depth is not None and b(robot).shape[1] == 2:
+        r = b(robot).bool()
+        robot_motion = RobotMotionTargets(
+            source=r[:, 0, ii], depth_future=depth[:, 1, ii], masks_future=r[:, 1, ii], K_future=K[:, 1, ii],
+            T_cam_from_world_future=T[:, 1, ii], T_cam0_from_world=T[:, 0, ii[0]],
+        )  # fmt: skip
     return PairBatch(
         inputs=images[:, 0, ii],
         K_inputs=K[:, 0, ii],
@@ -478,6 +490,7 @@ def split_pair(
         robot_masks_targets=None if robot is None else b(robot)[:, :, ti].bool(),
         depth_inputs=None if depth is None else depth[:, 0, ii],
         depth_targets=None if depth is None else depth[:, :, ti],
+        robot_motion=robot_motion,
     )
 
 

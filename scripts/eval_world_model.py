@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from gaf.token_fit import load_saved_model
 from gaf.training_options import (
     add_loss_arguments,
     add_start_arguments,
@@ -42,21 +43,17 @@ from gaf.training_options import (
     start_plane_height,
 )
 from gafdata.profile import CALIBRATION_KEY
-from gafmodel.evaluation import as_float, evaluate_pairs, gripper_gain, paired_difference, save_picture
+from gafmodel.evaluation import (
+    as_float,
+    evaluate_pairs,
+    gripper_gain,
+    paired_difference,
+    region_gain,
+    save_picture,
+)
 from gafmodel.losses import load_lpips
 from gafmodel.training import cache_pairs, make_model, split_by_episode, train_on_pairs
 from gafmodel.world_model import DEFAULT_INPUT_CAMERAS, GaussianActionField, split_pair
-
-
-def load_saved_model(path: str) -> GaussianActionField:
-    """A model.pt of this script or a GAF policy checkpoint folder, as a :class:`GaussianActionField`."""
-    from gaf.token_fit import load_world_model
-
-    config, state = load_world_model(Path(path))
-    model = GaussianActionField(config)
-    model.load_state_dict(state)
-    return model
-
 
 #: The per-pair figures compared with ``--baseline-checkpoint``: (row key, label).
 COMPARED = (
@@ -70,9 +67,11 @@ COMPARED = (
     ("depth_mm_now_arm", "arm's depth error at t"),
     ("depth_mm_future_arm", "arm's depth error t+dt"),
     ("floaters_now", "background covered"),
+    ("robot_chamfer_mm", "robot's chamfer t+dt"),
 )
 #: The units of :data:`COMPARED`'s figures other than PSNR (dB).
-UNITS = {"depth_mm_now": "mm", "depth_mm_now_arm": "mm", "depth_mm_future_arm": "mm", "floaters_now": ""}
+UNITS = {"depth_mm_now": "mm", "depth_mm_now_arm": "mm", "depth_mm_future_arm": "mm", "floaters_now": "",
+         "robot_chamfer_mm": "mm"}
 
 
 def compare_with_baseline(
@@ -225,7 +224,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             loss_gripper_depth=args.gripper_depth, loss_gripper_future=args.gripper_future,
             loss_gripper_now=args.gripper_now, loss_robot_now=args.robot_now, loss_depth=args.depth,
             loss_depth_render=args.depth_render, loss_silhouette=args.silhouette,
-            loss_silhouette_future=not args.silhouette_now_only, gripper_token=args.gripper_token,
+            loss_silhouette_future=not args.silhouette_now_only, loss_robot_motion=args.robot_motion,
+            gripper_token=args.gripper_token,
             loss_gripper_token=args.gripper_token_weight, loss_gripper_mask=args.gripper_mask_weight,
         )  # fmt: skip
         print(f"wrote the world-model policy checkpoint {path}")
@@ -263,6 +263,17 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
               f"pairs {lo:+.2f} to {hi:+.2f}, over episodes {elo:+.2f} to {ehi:+.2f}; n={gain['n']} pairs, "
               f"{gain['below_zero']} below 0)")  # fmt: skip
         result["gripper_gain"] = gain
+    for name, key, static, unit in (
+        ("arm links' PSNR at t+dt", "psnr_future_arm", "psnr_future_arm_static", "dB"),
+        ("robot's chamfer to its surface at t+dt", "robot_chamfer_mm", "robot_chamfer_static_mm", "mm"),
+    ):
+        d = region_gain(rows, key, static)
+        if d is not None:
+            (lo, hi), (elo, ehi) = d["ci95_pairs"], d["ci95_episodes"]
+            print(f"{name}, render - static copy (paired): {d['mean']:+.2f} {unit} (95 % CI over pairs "
+                  f"{lo:+.2f} to {hi:+.2f}, over episodes {elo:+.2f} to {ehi:+.2f}; n={d['n']}); moved "
+                  f"{f(key)} {unit}, static {f(static)} {unit}")  # fmt: skip
+            result[f"{key}_gain"] = d
     print(
         f"init action vs recorded EE motion: {f('init_action_trans_mm', '{:.1f}')} mm, "
         f"{f('init_action_rot_deg', '{:.2f}')} deg; hold still {f('ee_motion_mm', '{:.1f}')} mm, "

@@ -118,3 +118,35 @@ def test_depth_terms_train_and_the_geometry_is_scored(tmp_path: Path, capsys) ->
         _script["main"](["--dataset", str(plain), "--val-episodes", "1", "--steps", "2", "--depth", "1",
                          "--lpips-weight", "0", "--threads", "1", "--out", str(out)])  # fmt: skip
     assert "\n" not in str(e.value)
+
+
+def test_robot_motion_trains_and_the_arm_motion_is_scored(tmp_path: Path, capsys) -> None:
+    torch.manual_seed(0)
+    data = _dataset(tmp_path / "ds", robot=True, depth=True)
+    result = _script["main"](["--dataset", str(data), "--val-episodes", "1", "--steps", "2", "--robot-motion", "1",
+                              "--lpips-weight", "0", "--threads", "1", "--out", str(tmp_path / "eval")])  # fmt: skip
+    assert "robot_motion" in result["curve"][-1]
+    rows = [r for r in result["pairs"] if "robot_chamfer_mm" in r]
+    assert rows and all(r["robot_chamfer_mm"] >= 0 and r["robot_chamfer_static_mm"] >= 0 for r in rows)
+    gain = result["robot_chamfer_mm_gain"]
+    assert gain["n"] == len(rows)
+    want = sum(r["robot_chamfer_mm"] - r["robot_chamfer_static_mm"] for r in rows) / len(rows)
+    assert gain["mean"] == pytest.approx(want)
+    assert "robot's chamfer to its surface at t+dt, render - static copy" in capsys.readouterr().out
+    # The benchmark splits the chamfer into placement at t and motion, on the saved model.
+    bench = runpy.run_path(str(REPO / "scripts" / "bench_robot_motion.py"), run_name="gaf_bench_robot_motion")
+    figs = bench["main"](["--checkpoint", str(tmp_path / "eval" / "model.pt"), "--dataset", str(data),
+                          "--val-episodes", "1", "--threads", "1"])  # fmt: skip
+    assert figs["pairs"] == len(rows) and 0 <= figs["far_share"]["mean"] <= 1
+    for key in ("static", "moved"):  # the same figures as the evaluation's, from the same pairs
+        want = np.mean([r[f"robot_chamfer_{key}_mm" if key == "static" else "robot_chamfer_mm"] for r in rows])
+        assert figs[key]["mean"] == pytest.approx(want, rel=1e-4)
+    lo, hi = figs["placement"]["ci95"]
+    assert 0 <= lo <= figs["placement"]["mean"] <= hi <= 100 + 1e-3  # capped at 100 mm
+    assert figs["ee_motion"]["mean"] > 0
+    # Without robot masks it is refused in one line, before any training.
+    with pytest.raises(SystemExit, match=r"--robot-motion needs robot masks") as e:
+        _script["main"](["--dataset", str(_dataset(tmp_path / "plain", depth=True)), "--val-episodes", "1",
+                         "--steps", "2", "--robot-motion", "1", "--lpips-weight", "0", "--threads", "1",
+                         "--out", str(tmp_path / "e2")])  # fmt: skip
+    assert "\n" not in str(e.value)

@@ -94,17 +94,20 @@ def test_world_model_stage_trains_and_masks_padded_futures():
         policy.forward(syn.batch(2, SIZE))
 
 
-def _robot_mask_dataset(out: Path) -> Path:
+def _robot_mask_dataset(out: Path, depth: bool = False) -> Path:
     """One 10-frame episode of the synthetic cameras whose robot mask at frame f is column 0's first
-    f + 1 pixels (the gripper mask: none)."""
+    f + 1 pixels (the gripper mask: none); with ``depth``, depth maps of (f + 1) * 0.1 m everywhere."""
     import numpy as np
 
+    from gafdata.profile import depth_feature, depth_key
     from gafdata.writer import CameraSpec, FramePairWriter
 
     cams = [CameraSpec(c, "static", SIZE, SIZE) for c in syn.CAMERAS]
     K = syn.batch(1, SIZE)["observation.calibration"][0].reshape(len(cams), 25)
+    extra = {depth_key(c.name): depth_feature(SIZE, SIZE) for c in cams} if depth else None
     with FramePairWriter.create(
-        out, fps=10, cameras=cams, source={"kind": "test"}, video=False, masks=True, robot_masks=True
+        out, fps=10, cameras=cams, source={"kind": "test"}, video=False, masks=True, robot_masks=True,
+        extra_features=extra,
     ) as w:
         for f in range(10):
             robot = np.zeros((SIZE, SIZE), bool)
@@ -116,6 +119,8 @@ def _robot_mask_dataset(out: Path) -> Path:
                 T_cam_from_world={c.name: K[i, 9:].reshape(4, 4).double().numpy() for i, c in enumerate(cams)},
                 state=state, action=state, masks={c.name: np.zeros((SIZE, SIZE), bool) for c in cams},
                 robot_masks={c.name: robot for c in cams},
+                extra={depth_key(c.name): np.full((SIZE, SIZE, 1), (f + 1) * 100, np.uint16) for c in cams}
+                if depth else None,
             )  # fmt: skip
         w.save_episode()
     return out
@@ -228,6 +233,44 @@ def test_world_model_stage_reads_depth_maps_at_the_frame_index(tiny_png_dataset,
         GafPolicy(_config(stage="world_model", loss_depth_render=1.0), dataset_meta=meta)
     with pytest.raises(GafDataError, match=r"need depth maps \(depth.<cam>\) of \['left', 'wrist'\]"):
         GafPolicy(_config(stage="world_model", loss_silhouette=1.0), dataset_meta=meta)
+
+
+def test_world_model_stage_adds_the_robot_motion_term_from_masks_and_depth(tmp_path):
+    from types import SimpleNamespace
+
+    from gafdata.errors import GafDataError
+    from gafmodel.world_model import split_pair
+
+    torch.manual_seed(0)
+    data = _robot_mask_dataset(tmp_path / "robot_depth", depth=True)
+    cfg = _config(stage="world_model", loss_robot_motion=1.0)
+    policy = GafPolicy(cfg, dataset_meta=SimpleNamespace(root=data))
+    b = syn.batch(2, SIZE, time_steps=2)
+    b["index"] = torch.tensor([2, 7])
+    cams = [c for c in policy._layout if f"observation.images.{c}" in b]
+    images, K, T = policy._camera_tensors(b, cams)
+    pair = split_pair({"images": images, "K": K, "T_cam_from_world": T}, cams, cfg.world_model_cameras)
+    rm = policy._robot_motion(b, pair, K[:, 1, :2], T[:, 1, :2])
+    # At t: frame 2's mask (3 pixels) in each input view; at t + dt (dt_frames 4): frame 6's (7 pixels) in
+    # each input view at 0.7 m, and nothing past the episode's end (frame 7 + 4).
+    assert rm.source.shape == (2, 2, SIZE, SIZE) and rm.source[0].sum(dim=(1, 2)).tolist() == [3, 3]
+    assert rm.masks_future.shape == (2, 2, SIZE, SIZE)
+    assert torch.equal(rm.T_cam0_from_world, pair.T_cam_from_world_inputs[:, 0])
+    assert rm.masks_future[0].sum(dim=(1, 2)).tolist() == [7, 7] and int(rm.masks_future[1].sum()) == 0
+    assert float(rm.depth_future[0, 0, 0, 0]) == pytest.approx(0.7) and float(rm.depth_future[1].abs().max()) == 0
+    loss, info = policy.forward(b)
+    assert torch.isfinite(loss) and info["robot_motion"] > 0
+    loss.backward()
+    grads = [p.grad for p in policy.gaf.heads.motion_heads.parameters() if p.grad is not None]
+    assert grads and max(float(g.abs().max()) for g in grads) > 0
+    assert "robot_motion" not in GafPolicy(_config(stage="world_model")).forward(b)[1]
+    # Refused when the policy is made, in one line: no robot masks, or no depth maps.
+    with pytest.raises(GafDataError, match="loss_robot_motion > 0 needs robot masks") as e:
+        GafPolicy(cfg, dataset_meta=SimpleNamespace(root=_depth_dataset(tmp_path / "depth_only")))
+    assert "\n" not in str(e.value)
+    with pytest.raises(GafDataError, match=r"needs depth maps \(depth.<cam>\) of the input cameras") as e:
+        GafPolicy(cfg, dataset_meta=SimpleNamespace(root=_robot_mask_dataset(tmp_path / "masks_only")))
+    assert "\n" not in str(e.value)
 
 
 def test_world_model_stage_starts_at_the_rig_geometry_once():

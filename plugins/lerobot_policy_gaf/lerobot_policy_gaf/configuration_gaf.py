@@ -122,6 +122,10 @@ class GafConfig(PreTrainedConfig):
             background. Needs complete depth (a simulator's). Not in the paper; 0 by default.
         loss_silhouette_future: whether the silhouette term also takes the targets at t + dt (else
             only at t).
+        loss_robot_motion: weight of the robot's chamfer distance at t + dt (``gafmodel.robot_motion``,
+            m): the input views' robot Gaussians moved by the motion head against the input cameras' robot
+            surface at t + dt (robot masks and depth maps); it teaches the arm to move. Not in the
+            paper; 0 by default.
         gripper_token: the world model's gripper token (``gafmodel.gripper_motion``, not in the paper):
             ``off`` (every motion from the dense head, the paper), ``images`` or ``images+state`` (one
             rigid motion of the gripper over dt, from the decoder tokens and, with ``+state``, the
@@ -184,6 +188,7 @@ class GafConfig(PreTrainedConfig):
     loss_depth_render: float = _LOSS.depth_render
     loss_silhouette: float = _LOSS.silhouette
     loss_silhouette_future: bool = _LOSS.silhouette_future
+    loss_robot_motion: float = _LOSS.robot_motion
     gripper_token: str = _WORLD_MODEL.gripper_token
     token_cameras: list[str] = field(default_factory=list)
     loss_gripper_token: float = _LOSS.gripper_token
@@ -285,7 +290,7 @@ class GafConfig(PreTrainedConfig):
             gripper_depth=self.loss_gripper_depth, gripper_future=self.loss_gripper_future,
             gripper_now=self.loss_gripper_now, robot_now=self.loss_robot_now, depth=self.loss_depth,
             depth_render=self.loss_depth_render, silhouette=self.loss_silhouette,
-            silhouette_future=self.loss_silhouette_future,
+            silhouette_future=self.loss_silhouette_future, robot_motion=self.loss_robot_motion,
             gripper_token=self.loss_gripper_token, gripper_mask=self.loss_gripper_mask,
         )  # fmt: skip
 

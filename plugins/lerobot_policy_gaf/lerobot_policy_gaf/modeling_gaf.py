@@ -47,6 +47,7 @@ from gafmodel.refiner.diffusion import (
     absolute_from_relative,
     relative_from_absolute,
 )
+from gafmodel.robot_motion import RobotMotionTargets
 from gafmodel.world_model import GaussianActionField, split_pair
 
 from .configuration_gaf import GafConfig
@@ -103,13 +104,14 @@ def _targets_depth(config: GafConfig) -> bool:
     return config.loss_depth_render > 0 or config.loss_silhouette > 0
 
 
-def _require_robot_masks(root: Path) -> None:
-    """:class:`GafDataError` unless the gaf dataset at ``root`` stores robot masks (``loss_robot_now``)."""
+def _require_robot_masks(root: Path, option: str = "loss_robot_now") -> None:
+    """:class:`GafDataError` unless the gaf dataset at ``root`` stores robot masks (``loss_robot_now``,
+    ``loss_robot_motion``: ``option`` names it in the error)."""
     meta = GafMeta.read(root)
     if not meta.has_robot_masks:
         raise GafDataError(
-            f"{root}: policy.loss_robot_now > 0 needs robot masks, but meta/gaf.json has_robot_masks is false; "
-            "convert the PyBullet demos again with this gafdata (masks on), or set loss_robot_now=0"
+            f"{root}: policy.{option} > 0 needs robot masks, but meta/gaf.json has_robot_masks is false; "
+            f"convert the PyBullet demos again with this gafdata (masks on), or set {option}=0"
         )
 
 
@@ -157,10 +159,20 @@ class GafPolicy(PreTrainedPolicy):
         self._targets_root: Path | None = None
         self._targets_dataset: Any = None
         world_model_stage = config.stage == "world_model" and dataset_meta is not None
-        if world_model_stage and (config.loss_robot_now > 0 or config.loss_depth > 0 or _targets_depth(config)):
+        reads = config.loss_robot_now > 0 or config.loss_depth > 0 or _targets_depth(config)
+        if world_model_stage and (reads or config.loss_robot_motion > 0):
             self._targets_root = Path(dataset_meta.root)
         if world_model_stage and config.loss_robot_now > 0:
             _require_robot_masks(Path(dataset_meta.root))
+        if world_model_stage and config.loss_robot_motion > 0:
+            _require_robot_masks(Path(dataset_meta.root), "loss_robot_motion")
+            ds = self._training_dataset()
+            missing = [c for c in config.world_model_cameras if c not in ds.depth_cameras]
+            if missing:
+                raise GafDataError(
+                    f"{ds.root}: policy.loss_robot_motion > 0 needs depth maps (depth.<cam>) of the input cameras, "
+                    f"but {missing} have none; convert the PyBullet demos again with this gafdata, or set it to 0"
+                )
         if world_model_stage and config.loss_depth > 0:
             _require_depth(self._training_dataset(), config.world_model_cameras)
         if world_model_stage and _targets_depth(config):
@@ -363,6 +375,9 @@ class GafPolicy(PreTrainedPolicy):
             d_in, d_tg = self._depth_maps(batch, pair.input_names, pair.target_names)
             pair.depth_inputs = None if d_in is None else d_in.to(pair.targets.device)
             pair.depth_targets = None if d_tg is None else d_tg.to(pair.targets.device)
+        if cfg.loss_robot_motion > 0:
+            ii = [all_cams.index(c) for c in pair.input_names]
+            pair.robot_motion = self._robot_motion(batch, pair, K[:, 1, ii], T[:, 1, ii]).to(pair.targets.device)
         # Padded futures (past the episode's end) contribute nothing: neither their render nor their motion.
         rendered = render_pair(self.gaf, pair, background, cfg.render_backend, future_ok)
         if self._loss_fn is None:
@@ -388,6 +403,32 @@ class GafPolicy(PreTrainedPolicy):
         ds, rows = self._training_rows(batch, "policy.loss_robot_now > 0", "masks.<cam>")
         masks = np.stack([ds.robot_masks(c, rows) for c in cameras], 1)  # (B, M, H, W)
         return torch.from_numpy(masks)[:, None]
+
+    def _robot_motion(
+        self, batch: dict[str, Tensor], pair: Any, K_future: Tensor, T_cam_from_world_future: Tensor
+    ) -> RobotMotionTargets:
+        """The robot motion term's targets (:class:`gafmodel.robot_motion.RobotMotionTargets`) of a
+        :class:`~gafmodel.world_model.PairBatch`: its input views' robot masks at t, and their robot masks
+        and depth maps at t + dt (calibrated by ``K_future (B, V, 3, 3)``, ``T_cam_from_world_future
+        (B, V, 4, 4)``), read from the training dataset at the batch's frame ``index``; no surface past
+        the episode's end."""
+        ds, rows = self._training_rows(batch, "policy.loss_robot_motion > 0", "masks.<cam> and depth.<cam>")
+        later, ok = ds.later_rows(rows, self.config.dt_frames)
+        cams = pair.input_names
+        source = np.stack([ds.robot_masks(c, rows) for c in cams], 1)  # (B, V, H, W)
+        masks = np.stack([ds.robot_masks(c, later) for c in cams], 1) & ok[:, None, None, None]
+        depth = np.stack([ds.depth(c, later) for c in cams], 1) * ok[:, None, None, None]
+        H, W = pair.inputs.shape[-2:]
+        if source.shape[-2:] != (H, W):
+            raise GafDataError(
+                f"{ds.root}: robot masks are {source.shape[-2:]} but the input images {(H, W)}; "
+                "policy.loss_robot_motion needs masks at the images' size"
+            )
+        return RobotMotionTargets(
+            source=torch.from_numpy(source), depth_future=torch.from_numpy(depth), masks_future=torch.from_numpy(masks),
+            K_future=K_future.float(), T_cam_from_world_future=T_cam_from_world_future.float(),
+            T_cam0_from_world=pair.T_cam_from_world_inputs[:, 0].float(),
+        )  # fmt: skip
 
     def _depth_maps(
         self, batch: dict[str, Tensor], inputs: list[str], targets: list[str]
