@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 
+from gafmodel.robot_motion import ROBOT_MOTION_ANCHORS
 from gafmodel.training import SCRIPT_PYRAMID, WorldModelLossConfig
 
 _DEFAULT = WorldModelLossConfig()
@@ -81,6 +82,11 @@ def add_loss_arguments(ap: argparse.ArgumentParser) -> None:
         "--robot-motion", type=float, default=m,
         help=f"weight of the robot's chamfer distance at t+dt (needs robot masks and depth.<cam>; default {m})",
     )  # fmt: skip
+    ap.add_argument(
+        "--robot-motion-anchor", default=_DEFAULT.robot_motion_anchor, choices=list(ROBOT_MOTION_ANCHORS),
+        help="the points --robot-motion moves: the robot's Gaussians, or its surface at t from the inputs' depth "
+        f"(only the motion counts; default {_DEFAULT.robot_motion_anchor})",
+    )  # fmt: skip
     ap.add_argument("--paper-loss", action="store_true", help="no motion supervision: the paper's loss only")
     tw, mw = _DEFAULT.gripper_token, _DEFAULT.gripper_mask
     ap.add_argument(
@@ -116,6 +122,7 @@ def loss_config(args: argparse.Namespace, motion_supervision: bool = True) -> Wo
         gripper_flow=args.gripper_flow, gripper_depth=args.gripper_depth, gripper_future=args.gripper_future,
         gripper_now=args.gripper_now, robot_now=args.robot_now, depth=args.depth, depth_render=args.depth_render,
         silhouette=args.silhouette, silhouette_future=not args.silhouette_now_only, robot_motion=args.robot_motion,
+        robot_motion_anchor=args.robot_motion_anchor,
         gripper_token=args.gripper_token_weight, gripper_mask=args.gripper_mask_weight,
     )  # fmt: skip
 

@@ -190,12 +190,23 @@ def robot_motion_metrics(g: Gaussians, targets: RobotMotionTargets) -> dict[str,
     """Where the robot's Gaussians go over dt (:mod:`gafmodel.robot_motion`): ``robot_chamfer_mm``, the
     chamfer distance (mm, each side capped at 100 mm as in the loss) of the robot's Gaussians at t + dt
     to the robot's surface at t + dt, and ``robot_chamfer_static_mm`` the same of the Gaussians left at t
-    (the static copy); empty without robot Gaussians or surface points."""
+    (the static copy); where the inputs' depth at t is known, ``robot_flow_mm`` and
+    ``robot_flow_static_mm`` the same of the robot's true surface at t moved by its pixels' motion (or
+    not moved), which asks only for the motion, whatever the Gaussians' placement (``anchor="surface"``);
+    empty without robot Gaussians or surface points."""
     if int(targets.source.sum()) == 0 or int(targets.surface()[1].sum()) == 0:
         return {}
-    moved = robot_motion_loss(g.means, g.delta_means, targets, max_points=4096)
-    static = robot_motion_loss(g.means, torch.zeros_like(g.delta_means), targets, max_points=4096)
-    return {"robot_chamfer_mm": float(moved) * 1e3, "robot_chamfer_static_mm": float(static) * 1e3}
+    still = torch.zeros_like(g.delta_means)
+    out = {}
+    anchors = {"chamfer": "gaussians"}
+    if targets.depth_now is not None and int(targets.surface_now()[1].sum()) > 0:
+        anchors["flow"] = "surface"
+    for name, anchor in anchors.items():
+        moved = robot_motion_loss(g.means, g.delta_means, targets, max_points=4096, anchor=anchor)
+        static = robot_motion_loss(g.means, still, targets, max_points=4096, anchor=anchor)
+        out[f"robot_{name}_mm"] = float(moved) * 1e3
+        out[f"robot_{name}_static_mm"] = float(static) * 1e3
+    return out
 
 
 def arm_masks(

@@ -27,7 +27,8 @@ against their depth maps at t; the targets' rendered depth at t and t + dt; the 
 their surface masks at t and t + dt), from a dataset's depth maps (``depth.<cam>``).
 
 Robot motion (not in the paper; 0 by default): ``robot_motion_weight`` adds the chamfer distance of
-the robot's Gaussians at t + dt to the robot's surface at t + dt (:mod:`gafmodel.robot_motion`), from
+the robot's Gaussians at t + dt (or, with ``robot_motion_anchor="surface"``, of the robot's surface at
+t moved by its pixels' motion) to the robot's surface at t + dt (:mod:`gafmodel.robot_motion`), from
 a dataset's robot masks and depth maps.
 """
 
@@ -49,7 +50,7 @@ from gafmodel.motion_supervision import (
     gripper_token_losses,
     masked_mse,
 )
-from gafmodel.robot_motion import RobotMotionTargets, robot_motion_loss
+from gafmodel.robot_motion import ROBOT_MOTION_ANCHORS, RobotMotionTargets, robot_motion_loss
 
 if TYPE_CHECKING:
     from gafmodel.world_model import Gaussians
@@ -170,6 +171,8 @@ class GafLoss(nn.Module):
         robot_motion_weight: weight of the robot's chamfer distance at t + dt
             (:func:`gafmodel.robot_motion.robot_motion_loss`, m); :meth:`forward` then needs
             ``robot_motion``.
+        robot_motion_anchor: the points the robot's motion moves (``"gaussians"`` or ``"surface"``,
+            :func:`gafmodel.robot_motion.robot_motion_loss`).
     """
 
     def __init__(
@@ -191,6 +194,7 @@ class GafLoss(nn.Module):
         silhouette_weight: float = 0.0,
         silhouette_future: bool = True,
         robot_motion_weight: float = 0.0,
+        robot_motion_anchor: str = "gaussians",
     ) -> None:
         super().__init__()
         self.lpips_weight = lpips_weight
@@ -221,6 +225,9 @@ class GafLoss(nn.Module):
         if not robot_motion_weight >= 0:
             raise ValueError(f"robot_motion_weight must be >= 0, got {robot_motion_weight}")
         self.robot_motion_weight = float(robot_motion_weight)
+        if robot_motion_anchor not in ROBOT_MOTION_ANCHORS:
+            raise ValueError(f"robot_motion_anchor must be one of {ROBOT_MOTION_ANCHORS}, got {robot_motion_anchor!r}")
+        self.robot_motion_anchor = robot_motion_anchor
         self.depth_weights = {
             "depth": float(depth_weight),
             "depth_render": float(depth_render_weight),
@@ -297,7 +304,7 @@ class GafLoss(nn.Module):
                     "t + dt (RobotMotionTargets): a dataset with robot masks and depth maps (PyBullet demos "
                     "converted by this gafdata)"
                 )
-            rm = robot_motion_loss(means, delta_means, robot_motion)
+            rm = robot_motion_loss(means, delta_means, robot_motion, anchor=self.robot_motion_anchor)
             total = total + self.robot_motion_weight * rm
             out["robot_motion"] = rm.detach()
         if self.uses_depth:

@@ -69,6 +69,8 @@ class WorldModelLossConfig:
         robot_motion: weight of the robot's chamfer distance at t + dt
             (:func:`gafmodel.robot_motion.robot_motion_loss`, m; needs a dataset with robot masks and
             depth maps). Independent of ``motion_supervision``.
+        robot_motion_anchor: the points it moves: ``"gaussians"`` (the robot's Gaussians) or
+            ``"surface"`` (the robot's surface at t from the inputs' depth; :mod:`gafmodel.robot_motion`).
     """
 
     # Plain config fields: same-shape rows as the other config dataclasses, not copied logic.
@@ -87,6 +89,7 @@ class WorldModelLossConfig:
     silhouette: float = 0.0
     silhouette_future: bool = True
     robot_motion: float = 0.0
+    robot_motion_anchor: str = "gaussians"
 
     def gripper_weights(self) -> dict[str, float]:
         """``GafLoss`` keyword arguments of the motion supervision (all 0 without ``motion_supervision``)."""
@@ -107,7 +110,8 @@ class WorldModelLossConfig:
             lpips_weight=self.lpips_weight, lpips="auto", pyramid=tuple(self.pyramid),
             robot_now_weight=self.robot_now, depth_weight=self.depth, depth_render_weight=self.depth_render,
             silhouette_weight=self.silhouette, silhouette_future=self.silhouette_future,
-            robot_motion_weight=self.robot_motion, **self.gripper_weights(),
+            robot_motion_weight=self.robot_motion, robot_motion_anchor=self.robot_motion_anchor,
+            **self.gripper_weights(),
         )  # fmt: skip
 
 

@@ -440,7 +440,7 @@ def split_pair(
     ``robot_masks`` (``(T, C, H, W)``, T = 1 or 2 times from t), where present, become the targets'
     ``robot_masks_targets``; its ``depth`` (``(2, C, H, W)``, m) the inputs' ``depth_inputs`` (at t) and
     the targets' ``depth_targets``; both together (robot masks at t and t + dt) the ``robot_motion``
-    targets (the inputs' robot pixels at t and their robot surface at t + dt).
+    targets (the inputs' robot pixels and depth at t and their robot surface at t + dt).
     """
     images = sample["images"]
     batched = images.dim() == 6
@@ -474,6 +474,7 @@ def split_pair(
         robot_motion = RobotMotionTargets(
             source=r[:, 0, ii], depth_future=depth[:, 1, ii], masks_future=r[:, 1, ii], K_future=K[:, 1, ii],
             T_cam_from_world_future=T[:, 1, ii], T_cam0_from_world=T[:, 0, ii[0]],
+            depth_now=depth[:, 0, ii], K_now=K[:, 0, ii], T_cam_from_world_now=T[:, 0, ii],
         )  # fmt: skip
     return PairBatch(
         inputs=images[:, 0, ii],

@@ -13,6 +13,8 @@ bootstrap intervals (resampling pairs) of:
   surface at t + dt (the robot motion term's value, without and with the motion);
 - ``surface_static``: the surface at t against the surface at t + dt: what holding still costs with
   perfect geometry, the size of the robot's motion in this measure;
+- ``surface_moved``: the surface at t moved by its pixels' ``delta_mu`` against the surface at t + dt:
+  the motion alone, whatever the Gaussians' placement (``anchor="surface"``; 0 for the true flow);
 - ``far_share``: the share of the moved Gaussians farther than 100 mm from the surface at t + dt (they
   get no gradient from the term);
 - ``arm_delta``: the mean ``|delta_mu|`` (mm) on the arm's Gaussians (robot without the gripper's mask),
@@ -57,18 +59,17 @@ def pair_figures(model: Any, sample: dict[str, torch.Tensor], names: Sequence[st
     if future is None:
         raise SystemExit("the dataset lacks robot masks or depth maps: convert the PyBullet demos with this gafdata")
     ii = [list(names).index(c) for c in DEFAULT_INPUT_CAMERAS]
-    d, r = sample["depth"].float(), sample["robot_masks"].bool()
-    now = RobotMotionTargets(
-        future.source, d[None, 0, ii], r[None, 0, ii], batch.K_inputs, batch.T_cam_from_world_inputs,
-        batch.T_cam_from_world_inputs[:, 0],
-    )  # fmt: skip
     src = future.source.reshape(-1)
-    if int(src.sum()) == 0 or int(future.surface()[1].sum()) == 0 or int(now.surface()[1].sum()) == 0:
+    p_now, v_now = future.surface_now()
+    v_now = v_now[0]
+    if int(src.sum()) == 0 or int(future.surface()[1].sum()) == 0 or int(v_now.sum()) == 0:
         return None
     with torch.no_grad():
         g = model.predict(batch)
     mu, delta = g.means[0][src], g.delta_means[0][src]
-    s_now, s_future = _robot_points(now), _robot_points(future)
+    s_now, s_future = p_now[0][v_now], _robot_points(future)
+    s_moved = s_now + g.delta_means[0][v_now]
+    s_now = s_now[even_subset(s_now.shape[0], POINTS, s_now.device)]
     moved = mu + delta
     far = torch.cdist(moved[even_subset(moved.shape[0], POINTS, moved.device)], s_future).min(1).values > CAP
     arm = src & ~sample["masks"][0, ii].bool().reshape(-1) if "masks" in sample else src
@@ -76,7 +77,8 @@ def pair_figures(model: Any, sample: dict[str, torch.Tensor], names: Sequence[st
     ee = sample["state"].float()
     return {
         "placement": _chamfer_mm(mu, s_now), "static": _chamfer_mm(mu, s_future), "moved": _chamfer_mm(moved, s_future),
-        "surface_static": _chamfer_mm(s_now, s_future), "far_share": float(far.float().mean()),
+        "surface_static": _chamfer_mm(s_now, s_future), "surface_moved": _chamfer_mm(s_moved, s_future),
+        "far_share": float(far.float().mean()),
         "arm_delta": float(arm_delta) * 1e3, "ee_motion": float((ee[1, :3] - ee[0, :3]).norm()) * 1e3,
     }  # fmt: skip
 
@@ -104,8 +106,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         raise SystemExit(f"{args.dataset}: no held-out pair shows the robot in the input views at t and t + dt")
     out: dict[str, Any] = {"pairs": len(rows)}
     print(f"{args.checkpoint} on {args.dataset}: {len(rows)} held-out pairs (mean, 95 % bootstrap CI over pairs)")
-    for key, unit in (("placement", "mm"), ("static", "mm"), ("moved", "mm"), ("surface_static", "mm"),
-                      ("far_share", ""), ("arm_delta", "mm"), ("ee_motion", "mm")):  # fmt: skip
+    keys = ("placement", "static", "moved", "surface_static", "surface_moved", "far_share", "arm_delta", "ee_motion")
+    for key in keys:
+        unit = "" if key == "far_share" else "mm"
         vals = [r[key] for r in rows if np.isfinite(r[key])]
         mean, lo, hi = cluster_bootstrap_mean(vals, list(range(len(vals))), 10_000, 0)
         out[key] = {"mean": mean, "ci95": [lo, hi], "n": len(vals)}

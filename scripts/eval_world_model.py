@@ -68,10 +68,11 @@ COMPARED = (
     ("depth_mm_future_arm", "arm's depth error t+dt"),
     ("floaters_now", "background covered"),
     ("robot_chamfer_mm", "robot's chamfer t+dt"),
+    ("robot_flow_mm", "robot's surface moved, t+dt"),
 )
 #: The units of :data:`COMPARED`'s figures other than PSNR (dB).
 UNITS = {"depth_mm_now": "mm", "depth_mm_now_arm": "mm", "depth_mm_future_arm": "mm", "floaters_now": "",
-         "robot_chamfer_mm": "mm"}
+         "robot_chamfer_mm": "mm", "robot_flow_mm": "mm"}
 
 
 def compare_with_baseline(
@@ -225,7 +226,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             loss_gripper_now=args.gripper_now, loss_robot_now=args.robot_now, loss_depth=args.depth,
             loss_depth_render=args.depth_render, loss_silhouette=args.silhouette,
             loss_silhouette_future=not args.silhouette_now_only, loss_robot_motion=args.robot_motion,
-            gripper_token=args.gripper_token,
+            loss_robot_motion_anchor=args.robot_motion_anchor, gripper_token=args.gripper_token,
             loss_gripper_token=args.gripper_token_weight, loss_gripper_mask=args.gripper_mask_weight,
         )  # fmt: skip
         print(f"wrote the world-model policy checkpoint {path}")
@@ -266,6 +267,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     for name, key, static, unit in (
         ("arm links' PSNR at t+dt", "psnr_future_arm", "psnr_future_arm_static", "dB"),
         ("robot's chamfer to its surface at t+dt", "robot_chamfer_mm", "robot_chamfer_static_mm", "mm"),
+        ("robot's true surface at t moved by its motion, chamfer at t+dt", "robot_flow_mm", "robot_flow_static_mm",
+         "mm"),
     ):
         d = region_gain(rows, key, static)
         if d is not None:

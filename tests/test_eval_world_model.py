@@ -124,15 +124,21 @@ def test_robot_motion_trains_and_the_arm_motion_is_scored(tmp_path: Path, capsys
     torch.manual_seed(0)
     data = _dataset(tmp_path / "ds", robot=True, depth=True)
     result = _script["main"](["--dataset", str(data), "--val-episodes", "1", "--steps", "2", "--robot-motion", "1",
-                              "--lpips-weight", "0", "--threads", "1", "--out", str(tmp_path / "eval")])  # fmt: skip
-    assert "robot_motion" in result["curve"][-1]
+                              "--robot-motion-anchor", "surface", "--lpips-weight", "0", "--threads", "1",
+                              "--out", str(tmp_path / "eval")])  # fmt: skip
+    assert "robot_motion" in result["curve"][-1] and result["args"]["robot_motion_anchor"] == "surface"
     rows = [r for r in result["pairs"] if "robot_chamfer_mm" in r]
     assert rows and all(r["robot_chamfer_mm"] >= 0 and r["robot_chamfer_static_mm"] >= 0 for r in rows)
     gain = result["robot_chamfer_mm_gain"]
     assert gain["n"] == len(rows)
     want = sum(r["robot_chamfer_mm"] - r["robot_chamfer_static_mm"] for r in rows) / len(rows)
     assert gain["mean"] == pytest.approx(want)
-    assert "robot's chamfer to its surface at t+dt, render - static copy" in capsys.readouterr().out
+    flows = [r for r in rows if "robot_flow_mm" in r]  # the surface at t moved: every pair with depth at t
+    assert flows and all(r["robot_flow_mm"] >= 0 and r["robot_flow_static_mm"] >= 0 for r in flows)
+    assert result["robot_flow_mm_gain"]["n"] == len(flows)
+    printed = capsys.readouterr().out
+    assert "robot's chamfer to its surface at t+dt, render - static copy" in printed
+    assert "robot's true surface at t moved by its motion, chamfer at t+dt, render - static copy" in printed
     # The benchmark splits the chamfer into placement at t and motion, on the saved model.
     bench = runpy.run_path(str(REPO / "scripts" / "bench_robot_motion.py"), run_name="gaf_bench_robot_motion")
     figs = bench["main"](["--checkpoint", str(tmp_path / "eval" / "model.pt"), "--dataset", str(data),
@@ -141,6 +147,8 @@ def test_robot_motion_trains_and_the_arm_motion_is_scored(tmp_path: Path, capsys
     for key in ("static", "moved"):  # the same figures as the evaluation's, from the same pairs
         want = np.mean([r[f"robot_chamfer_{key}_mm" if key == "static" else "robot_chamfer_mm"] for r in rows])
         assert figs[key]["mean"] == pytest.approx(want, rel=1e-4)
+    for key, name in (("surface_static", "robot_flow_static_mm"), ("surface_moved", "robot_flow_mm")):
+        assert figs[key]["mean"] == pytest.approx(np.mean([r[name] for r in flows]), rel=1e-4)
     lo, hi = figs["placement"]["ci95"]
     assert 0 <= lo <= figs["placement"]["mean"] <= hi <= 100 + 1e-3  # capped at 100 mm
     assert figs["ee_motion"]["mean"] > 0

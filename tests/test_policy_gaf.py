@@ -264,6 +264,16 @@ def test_world_model_stage_adds_the_robot_motion_term_from_masks_and_depth(tmp_p
     grads = [p.grad for p in policy.gaf.heads.motion_heads.parameters() if p.grad is not None]
     assert grads and max(float(g.abs().max()) for g in grads) > 0
     assert "robot_motion" not in GafPolicy(_config(stage="world_model")).forward(b)[1]
+    assert rm.depth_now is None  # read only for the surface anchor
+    anchored = GafPolicy(_config(stage="world_model", loss_robot_motion=1.0, loss_robot_motion_anchor="surface"),
+                         dataset_meta=SimpleNamespace(root=data))  # fmt: skip
+    rm = anchored._robot_motion(b, pair, K[:, 1, :2], T[:, 1, :2])
+    assert rm.depth_now is not None and rm.depth_now.shape == (2, 2, SIZE, SIZE)
+    assert torch.equal(rm.K_now, pair.K_inputs) and torch.equal(rm.T_cam_from_world_now, pair.T_cam_from_world_inputs)
+    loss, info = anchored.forward(b)
+    assert torch.isfinite(loss) and info["robot_motion"] >= 0
+    with pytest.raises(ValueError, match=r"policy\.loss_robot_motion_anchor must be one of"):
+        _config(stage="world_model", loss_robot_motion_anchor="pixels")
     # Refused when the policy is made, in one line: no robot masks, or no depth maps.
     with pytest.raises(GafDataError, match="loss_robot_motion > 0 needs robot masks") as e:
         GafPolicy(cfg, dataset_meta=SimpleNamespace(root=_depth_dataset(tmp_path / "depth_only")))

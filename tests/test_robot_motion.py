@@ -1,5 +1,6 @@
-"""The robot motion term (gafmodel.robot_motion): chamfer distance of the robot's Gaussians at t + dt to
-the robot's surface at t + dt, its targets from robot masks and depth maps, and its place in GafLoss."""
+"""The robot motion term (gafmodel.robot_motion): chamfer distance of the robot's Gaussians (or of its
+surface at t, moved) at t + dt to the robot's surface at t + dt, its targets from robot masks and depth
+maps, and its place in GafLoss."""
 
 from __future__ import annotations
 
@@ -27,14 +28,19 @@ def test_chamfer_distance_against_hand_computed_values():
     assert even_subset(9, 3, torch.device("cpu")).tolist() == [0, 4, 8]
 
 
-def _wall_targets(z_future: float, B: int = 1, K: torch.Tensor = K1) -> RobotMotionTargets:
+def _wall_targets(
+    z_future: float, B: int = 1, K: torch.Tensor = K1, z_now: float | None = None
+) -> RobotMotionTargets:
     """One camera at the origin (OpenCV axes = cam0) that sees the robot as a wall at ``z_future`` m at
-    t + dt in every pixel; the robot's Gaussians are every pixel of one input view."""
+    t + dt in every pixel (and at ``z_now`` m at t, when given); the robot's Gaussians are every pixel of
+    one input view."""
     eye = torch.eye(4).expand(B, 1, 4, 4)
     return RobotMotionTargets(
         source=torch.ones(B, 1, H, W, dtype=torch.bool), depth_future=torch.full((B, 1, H, W), z_future),
         masks_future=torch.ones(B, 1, H, W, dtype=torch.bool), K_future=K.expand(B, 1, 3, 3),
         T_cam_from_world_future=eye, T_cam0_from_world=eye[:, 0],
+        depth_now=None if z_now is None else torch.full((B, 1, H, W), z_now),
+        K_now=None if z_now is None else K.expand(B, 1, 3, 3), T_cam_from_world_now=None if z_now is None else eye,
     )  # fmt: skip
 
 
@@ -157,6 +163,50 @@ def test_split_pair_builds_the_targets_from_robot_masks_and_depth_at_two_times()
     assert rm.masks_future.shape == (1, 2, H, W) and bool(rm.masks_future[0, 1, 4, 5])
     assert int(rm.masks_future.sum()) == 1
     assert torch.equal(rm.T_cam0_from_world[0], eye[0, 1])  # the Gaussians' frame: input b at t
+    # The inputs' depth and calibration at t, in the inputs' order, for the surface anchor.
+    assert rm.depth_now.shape == (1, 2, H, W) and torch.equal(rm.T_cam_from_world_now[0], eye[0, [1, 0]])
+    assert torch.equal(rm.K_now, pair.K_inputs)
     # Robot masks at t only, or no depth: no targets.
     assert split_pair({**sample, "robot_masks": sample["robot_masks"][:1]}, names, ["b", "a"]).robot_motion is None
     assert split_pair({k: v for k, v in sample.items() if k != "depth"}, names, ["b", "a"]).robot_motion is None
+
+
+def test_the_surface_anchor_asks_only_for_the_motion_whatever_the_gaussians_placement():
+    """The robot is a wall at 0.95 m at t and 1.0 m at t + dt; its Gaussians sit 10 cm off, at 0.85 m.
+    Anchored on the Gaussians, the true motion (+5 cm in z) still leaves them 10 cm short; anchored on
+    the surface at t, the true motion scores 0 and the static copy the motion's size."""
+    targets = _wall_targets(1.0, z_now=0.95)
+    means = _wall_means(0.85)
+    true_motion = _wall_means(1.0) - _wall_means(0.95)
+    still = torch.zeros_like(means)
+    assert float(robot_motion_loss(means, true_motion, targets, max_distance=1.0)) > 0.09
+    assert float(robot_motion_loss(means, true_motion, targets, anchor="surface")) == pytest.approx(0.0, abs=1e-6)
+    static = float(robot_motion_loss(means, still, targets, anchor="surface"))
+    assert 0.049 < static < 0.06
+    # The surface at t holds only the robot's pixels with a return: a pixel without depth moves nothing.
+    targets.depth_now[0, 0, :, : W // 2] = 0.0
+    delta = still.clone().requires_grad_(True)
+    robot_motion_loss(means, delta, targets, anchor="surface").backward()
+    grad = delta.grad.reshape(H, W, 3)
+    assert float(grad[:, : W // 2].abs().max()) == 0.0 and float(grad[:, W // 2 :].abs().max()) > 0
+    with pytest.raises(ValueError, match="anchor must be one of"):
+        robot_motion_loss(means, still, targets, anchor="pixels")
+    with pytest.raises(ValueError, match="needs the input views' depth maps at t"):
+        robot_motion_loss(means, still, _wall_targets(1.0), anchor="surface")
+    # The copies keep the surface at t.
+    kept = targets.to("cpu").without_future(torch.tensor([True]))
+    assert kept.depth_now is not None and torch.equal(kept.depth_now, targets.depth_now)
+    assert _wall_targets(1.0).to("cpu").depth_now is None
+
+
+def test_gaf_loss_uses_the_configured_anchor():
+    rendered = torch.rand(1, 2, 1, 3, H, W)
+    targets = _wall_targets(1.0, z_now=0.95)
+    means = _wall_means(0.85)
+    delta = (_wall_means(1.0) - _wall_means(0.95)).requires_grad_(True)
+    on_surface = GafLoss(lpips_weight=0.0, lpips=None, robot_motion_weight=1.0, robot_motion_anchor="surface")
+    on_gaussians = GafLoss(lpips_weight=0.0, lpips=None, robot_motion_weight=1.0)
+    assert float(on_surface(rendered, rendered, means, delta, robot_motion=targets)["robot_motion"]) < 1e-6
+    assert float(on_gaussians(rendered, rendered, means, delta, robot_motion=targets)["robot_motion"]) > 0.05
+    with pytest.raises(ValueError, match="robot_motion_anchor must be one of"):
+        GafLoss(lpips_weight=0.0, lpips=None, robot_motion_anchor="pixels")

@@ -12,6 +12,7 @@ from gafdata.profile import CALIBRATION_KEY, STATE_KEY, image_key
 from gafmodel.config import GRIPPER_TOKENS, GafModelConfig
 from gafmodel.gripper import MESH_KINDS
 from gafmodel.refiner.diffusion import REFINER_PRESETS, X0_SOURCES, RefinerConfig
+from gafmodel.robot_motion import ROBOT_MOTION_ANCHORS
 from gafmodel.training import WorldModelLossConfig
 
 STAGES = ("world_model", "refiner")
@@ -126,6 +127,9 @@ class GafConfig(PreTrainedConfig):
             m): the input views' robot Gaussians moved by the motion head against the input cameras' robot
             surface at t + dt (robot masks and depth maps); it teaches the arm to move. Not in the
             paper; 0 by default.
+        loss_robot_motion_anchor: the points that term moves: ``gaussians`` (the robot's Gaussians,
+            so their placement at t counts too) or ``surface`` (the input views' robot surface at t from
+            their depth maps, so only the motion counts).
         gripper_token: the world model's gripper token (``gafmodel.gripper_motion``, not in the paper):
             ``off`` (every motion from the dense head, the paper), ``images`` or ``images+state`` (one
             rigid motion of the gripper over dt, from the decoder tokens and, with ``+state``, the
@@ -189,6 +193,7 @@ class GafConfig(PreTrainedConfig):
     loss_silhouette: float = _LOSS.silhouette
     loss_silhouette_future: bool = _LOSS.silhouette_future
     loss_robot_motion: float = _LOSS.robot_motion
+    loss_robot_motion_anchor: str = _LOSS.robot_motion_anchor
     gripper_token: str = _WORLD_MODEL.gripper_token
     token_cameras: list[str] = field(default_factory=list)
     loss_gripper_token: float = _LOSS.gripper_token
@@ -255,6 +260,9 @@ class GafConfig(PreTrainedConfig):
             raise ValueError(f"policy gripper loss weights must be >= 0, got {bad}")
         if self.guidance_mesh not in MESH_KINDS:
             raise ValueError(f"policy.guidance_mesh must be 'collision' or 'visual', got {self.guidance_mesh!r}")
+        if self.loss_robot_motion_anchor not in ROBOT_MOTION_ANCHORS:
+            raise ValueError(f"policy.loss_robot_motion_anchor must be one of {list(ROBOT_MOTION_ANCHORS)}, "
+                             f"got {self.loss_robot_motion_anchor!r}")  # fmt: skip
 
     def world_model_config(self) -> GafModelConfig:
         """The world model's :class:`GafModelConfig`: the ``model_size`` preset with ``gripper_token`` and
@@ -291,6 +299,7 @@ class GafConfig(PreTrainedConfig):
             gripper_now=self.loss_gripper_now, robot_now=self.loss_robot_now, depth=self.loss_depth,
             depth_render=self.loss_depth_render, silhouette=self.loss_silhouette,
             silhouette_future=self.loss_silhouette_future, robot_motion=self.loss_robot_motion,
+            robot_motion_anchor=self.loss_robot_motion_anchor,
             gripper_token=self.loss_gripper_token, gripper_mask=self.loss_gripper_mask,
         )  # fmt: skip
 

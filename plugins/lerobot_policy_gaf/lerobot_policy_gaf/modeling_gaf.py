@@ -410,8 +410,8 @@ class GafPolicy(PreTrainedPolicy):
         """The robot motion term's targets (:class:`gafmodel.robot_motion.RobotMotionTargets`) of a
         :class:`~gafmodel.world_model.PairBatch`: its input views' robot masks at t, and their robot masks
         and depth maps at t + dt (calibrated by ``K_future (B, V, 3, 3)``, ``T_cam_from_world_future
-        (B, V, 4, 4)``), read from the training dataset at the batch's frame ``index``; no surface past
-        the episode's end."""
+        (B, V, 4, 4)``), and with ``loss_robot_motion_anchor="surface"`` their depth maps at t, read from
+        the training dataset at the batch's frame ``index``; no surface past the episode's end."""
         ds, rows = self._training_rows(batch, "policy.loss_robot_motion > 0", "masks.<cam> and depth.<cam>")
         later, ok = ds.later_rows(rows, self.config.dt_frames)
         cams = pair.input_names
@@ -424,10 +424,14 @@ class GafPolicy(PreTrainedPolicy):
                 f"{ds.root}: robot masks are {source.shape[-2:]} but the input images {(H, W)}; "
                 "policy.loss_robot_motion needs masks at the images' size"
             )
+        now = None
+        if self.config.loss_robot_motion_anchor == "surface":
+            now = torch.from_numpy(np.stack([ds.depth(c, rows) for c in cams], 1))
         return RobotMotionTargets(
             source=torch.from_numpy(source), depth_future=torch.from_numpy(depth), masks_future=torch.from_numpy(masks),
             K_future=K_future.float(), T_cam_from_world_future=T_cam_from_world_future.float(),
             T_cam0_from_world=pair.T_cam_from_world_inputs[:, 0].float(),
+            depth_now=now, K_now=pair.K_inputs.float(), T_cam_from_world_now=pair.T_cam_from_world_inputs.float(),
         )  # fmt: skip
 
     def _depth_maps(
