@@ -270,6 +270,13 @@ def test_world_model_stage_adds_the_robot_motion_term_from_masks_and_depth(tmp_p
     rm = anchored._robot_motion(b, pair, K[:, 1, :2], T[:, 1, :2])
     assert rm.depth_now is not None and rm.depth_now.shape == (2, 2, SIZE, SIZE)
     assert torch.equal(rm.K_now, pair.K_inputs) and torch.equal(rm.T_cam_from_world_now, pair.T_cam_from_world_inputs)
+    # With loss_depth the inputs' depth at t is already on the pair: the same maps, not read again.
+    both = GafPolicy(_config(stage="world_model", loss_depth=1.0, loss_robot_motion=1.0,
+                             loss_robot_motion_anchor="surface"), dataset_meta=SimpleNamespace(root=data))  # fmt: skip
+    pair.depth_inputs = both._depth_maps(b, pair.input_names, pair.target_names)[0]
+    assert torch.equal(pair.depth_inputs, rm.depth_now)
+    assert both._robot_motion(b, pair, K[:, 1, :2], T[:, 1, :2]).depth_now is pair.depth_inputs
+    pair.depth_inputs = None
     loss, info = anchored.forward(b)
     assert torch.isfinite(loss) and info["robot_motion"] >= 0
     with pytest.raises(ValueError, match=r"policy\.loss_robot_motion_anchor must be one of"):

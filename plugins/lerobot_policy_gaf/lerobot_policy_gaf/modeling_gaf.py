@@ -410,8 +410,9 @@ class GafPolicy(PreTrainedPolicy):
         """The robot motion term's targets (:class:`gafmodel.robot_motion.RobotMotionTargets`) of a
         :class:`~gafmodel.world_model.PairBatch`: its input views' robot masks at t, and their robot masks
         and depth maps at t + dt (calibrated by ``K_future (B, V, 3, 3)``, ``T_cam_from_world_future
-        (B, V, 4, 4)``), and with ``loss_robot_motion_anchor="surface"`` their depth maps at t, read from
-        the training dataset at the batch's frame ``index``; no surface past the episode's end."""
+        (B, V, 4, 4)``), and with ``loss_robot_motion_anchor="surface"`` their depth maps at t (the pair's
+        ``depth_inputs`` where ``loss_depth`` has read them), read from the training dataset at the batch's
+        frame ``index``; no surface past the episode's end."""
         ds, rows = self._training_rows(batch, "policy.loss_robot_motion > 0", "masks.<cam> and depth.<cam>")
         later, ok = ds.later_rows(rows, self.config.dt_frames)
         cams = pair.input_names
@@ -426,7 +427,9 @@ class GafPolicy(PreTrainedPolicy):
             )
         now = None
         if self.config.loss_robot_motion_anchor == "surface":
-            now = torch.from_numpy(np.stack([ds.depth(c, rows) for c in cams], 1))
+            now = pair.depth_inputs  # already read for loss_depth (the same maps), else read here
+            if now is None:
+                now = torch.from_numpy(np.stack([ds.depth(c, rows) for c in cams], 1))
         return RobotMotionTargets(
             source=torch.from_numpy(source), depth_future=torch.from_numpy(depth), masks_future=torch.from_numpy(masks),
             K_future=K_future.float(), T_cam_from_world_future=T_cam_from_world_future.float(),
